@@ -1,0 +1,364 @@
+//! The transition dataset of DESIGN.md 1.1: its Arrow schema, the
+//! `lvrep.dataset` metadata, and [`Transitions`], the columnar in-memory form
+//! every reader produces and the Parquet writer consumes.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use arrow::array::{
+    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int64Array, RecordBatch,
+    UInt32Array,
+};
+use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use serde::{Deserialize, Serialize};
+
+/// Parquet key-value metadata key holding [`DatasetMeta`] as JSON.
+pub const METADATA_KEY: &str = "lvrep.dataset";
+
+/// The Arrow schema of a dataset with these dimensions.
+pub fn arrow_schema(obs_dim: usize, act_dim: usize) -> Schema {
+    Schema::new(vec![
+        Field::new("episode", DataType::UInt32, false),
+        Field::new("step", DataType::UInt32, false),
+        Field::new("obs", vector_type(obs_dim), false),
+        Field::new("action", vector_type(act_dim), false),
+        Field::new("reward", DataType::Float32, false),
+        Field::new("next_obs", vector_type(obs_dim), false),
+        Field::new("terminated", DataType::Boolean, false),
+        Field::new("truncated", DataType::Boolean, false),
+        Field::new("timestamp_ns", DataType::Int64, true),
+    ])
+}
+
+fn item_field() -> Arc<Field> {
+    Arc::new(Field::new("item", DataType::Float32, false))
+}
+
+fn vector_type(dim: usize) -> DataType {
+    DataType::FixedSizeList(item_field(), dim as i32)
+}
+
+/// One input file a dataset was made from.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Source {
+    /// As given on the command line (informational: never part of a key).
+    pub path: String,
+    pub sha256: String,
+    pub format: String,
+}
+
+/// The `lvrep.dataset` metadata JSON.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetMeta {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub env: Option<String>,
+    pub source: Vec<Source>,
+    pub episodes: u64,
+    pub transitions: u64,
+    pub lvrep_version: String,
+}
+
+/// Steps left out of a dataset, counted by reason (`gap_exceeded`,
+/// `missing_obs`, `missing_action`, `missing_reward`, `no_next_obs`,
+/// `nonfinite`).
+pub type DropCounts = BTreeMap<String, u64>;
+
+/// Adds `from` into `into`.
+pub fn merge_drops(into: &mut DropCounts, from: &DropCounts) {
+    for (k, v) in from {
+        *into.entry(k.clone()).or_default() += v;
+    }
+}
+
+/// One transition, borrowed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row<'a> {
+    pub episode: u32,
+    pub step: u32,
+    pub obs: &'a [f32],
+    pub action: &'a [f32],
+    pub reward: f32,
+    pub next_obs: &'a [f32],
+    pub terminated: bool,
+    pub truncated: bool,
+    pub timestamp_ns: Option<i64>,
+}
+
+impl Row<'_> {
+    /// The first field holding a NaN or infinity, if any.
+    pub fn nonfinite_field(&self) -> Option<&'static str> {
+        let bad = |v: &[f32]| v.iter().any(|x| !x.is_finite());
+        if bad(self.obs) {
+            Some("obs")
+        } else if bad(self.action) {
+            Some("action")
+        } else if !self.reward.is_finite() {
+            Some("reward")
+        } else if bad(self.next_obs) {
+            Some("next_obs")
+        } else {
+            None
+        }
+    }
+}
+
+/// Transitions in columns; vectors are stored flat, row-major.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Transitions {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub episode: Vec<u32>,
+    pub step: Vec<u32>,
+    pub obs: Vec<f32>,
+    pub action: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    pub terminated: Vec<bool>,
+    pub truncated: Vec<bool>,
+    pub timestamp_ns: Vec<Option<i64>>,
+}
+
+impl Transitions {
+    pub fn new(obs_dim: usize, act_dim: usize) -> Self {
+        Transitions { obs_dim, act_dim, ..Default::default() }
+    }
+
+    pub fn with_capacity(obs_dim: usize, act_dim: usize, n: usize) -> Self {
+        Transitions {
+            obs_dim,
+            act_dim,
+            episode: Vec::with_capacity(n),
+            step: Vec::with_capacity(n),
+            obs: Vec::with_capacity(n * obs_dim),
+            action: Vec::with_capacity(n * act_dim),
+            reward: Vec::with_capacity(n),
+            next_obs: Vec::with_capacity(n * obs_dim),
+            terminated: Vec::with_capacity(n),
+            truncated: Vec::with_capacity(n),
+            timestamp_ns: Vec::with_capacity(n),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.episode.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.episode.is_empty()
+    }
+
+    /// Appends a row. The caller has checked the vector lengths (a mismatch
+    /// is a bug, so this panics rather than corrupting the columns).
+    pub fn push(&mut self, r: &Row<'_>) {
+        assert!(
+            r.obs.len() == self.obs_dim
+                && r.next_obs.len() == self.obs_dim
+                && r.action.len() == self.act_dim,
+            "row dimensions do not match the dataset"
+        );
+        self.episode.push(r.episode);
+        self.step.push(r.step);
+        self.obs.extend_from_slice(r.obs);
+        self.action.extend_from_slice(r.action);
+        self.reward.push(r.reward);
+        self.next_obs.extend_from_slice(r.next_obs);
+        self.terminated.push(r.terminated);
+        self.truncated.push(r.truncated);
+        self.timestamp_ns.push(r.timestamp_ns);
+    }
+
+    pub fn row(&self, i: usize) -> Row<'_> {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        Row {
+            episode: self.episode[i],
+            step: self.step[i],
+            obs: &self.obs[i * o..(i + 1) * o],
+            action: &self.action[i * a..(i + 1) * a],
+            reward: self.reward[i],
+            next_obs: &self.next_obs[i * o..(i + 1) * o],
+            terminated: self.terminated[i],
+            truncated: self.truncated[i],
+            timestamp_ns: self.timestamp_ns[i],
+        }
+    }
+
+    /// Appends all rows of `other` (same dimensions), adding `episode_offset`
+    /// to its episode numbers.
+    pub fn append(&mut self, other: &Transitions, episode_offset: u32) {
+        assert_eq!((self.obs_dim, self.act_dim), (other.obs_dim, other.act_dim));
+        self.episode.extend(other.episode.iter().map(|e| e + episode_offset));
+        self.step.extend_from_slice(&other.step);
+        self.obs.extend_from_slice(&other.obs);
+        self.action.extend_from_slice(&other.action);
+        self.reward.extend_from_slice(&other.reward);
+        self.next_obs.extend_from_slice(&other.next_obs);
+        self.terminated.extend_from_slice(&other.terminated);
+        self.truncated.extend_from_slice(&other.truncated);
+        self.timestamp_ns.extend_from_slice(&other.timestamp_ns);
+    }
+
+    /// The rows in the order `perm` gives.
+    pub fn permuted(&self, perm: &[usize]) -> Transitions {
+        let mut out = Transitions::with_capacity(self.obs_dim, self.act_dim, perm.len());
+        for &i in perm {
+            out.push(&self.row(i));
+        }
+        out
+    }
+
+    /// Number of distinct episodes (rows of one episode are contiguous).
+    pub fn episode_count(&self) -> u64 {
+        let mut n = 0;
+        let mut last = None;
+        for &e in &self.episode {
+            if last != Some(e) {
+                n += 1;
+                last = Some(e);
+            }
+        }
+        n
+    }
+
+    /// The normal form every dataset is written in: rows sorted by the source
+    /// (episode, step), episodes renumbered densely from 0 in that order, and
+    /// the last row of each episode flagged: when it is neither terminated
+    /// nor truncated (its episode's true end was dropped, or the log ended),
+    /// it becomes truncated, since the dataset's episode ends there.
+    pub fn normalise(self) -> Transitions {
+        let mut perm: Vec<usize> = (0..self.len()).collect();
+        perm.sort_by_key(|&i| (self.episode[i], self.step[i]));
+        let sorted = perm.windows(2).all(|w| w[0] < w[1]);
+        let mut t = if sorted { self } else { self.permuted(&perm) };
+        let n = t.len();
+        let mut dense = 0u32;
+        for i in 0..n {
+            let last_of_episode = i + 1 == n || t.episode[i + 1] != t.episode[i];
+            t.episode[i] = dense;
+            if last_of_episode {
+                if !t.terminated[i] && !t.truncated[i] {
+                    t.truncated[i] = true;
+                }
+                dense += 1;
+            }
+        }
+        t
+    }
+
+    /// The Arrow record batch of rows `start..end`.
+    pub fn to_record_batch(&self, start: usize, end: usize) -> Result<RecordBatch, arrow::error::ArrowError> {
+        let schema: SchemaRef = Arc::new(arrow_schema(self.obs_dim, self.act_dim));
+        let vec_col = |v: &[f32], dim: usize| -> Result<ArrayRef, arrow::error::ArrowError> {
+            let values = Float32Array::from(v[start * dim..end * dim].to_vec());
+            Ok(Arc::new(FixedSizeListArray::try_new(item_field(), dim as i32, Arc::new(values), None)?))
+        };
+        let columns: Vec<ArrayRef> = vec![
+            Arc::new(UInt32Array::from(self.episode[start..end].to_vec())),
+            Arc::new(UInt32Array::from(self.step[start..end].to_vec())),
+            vec_col(&self.obs, self.obs_dim)?,
+            vec_col(&self.action, self.act_dim)?,
+            Arc::new(Float32Array::from(self.reward[start..end].to_vec())),
+            vec_col(&self.next_obs, self.obs_dim)?,
+            Arc::new(BooleanArray::from(self.terminated[start..end].to_vec())),
+            Arc::new(BooleanArray::from(self.truncated[start..end].to_vec())),
+            Arc::new(Int64Array::from(self.timestamp_ns[start..end].to_vec())),
+        ];
+        RecordBatch::try_new(schema, columns)
+    }
+
+    /// Appends the rows of a record batch in the dataset schema.
+    pub fn extend_from_batch(&mut self, batch: &RecordBatch) -> Result<(), String> {
+        let expected = arrow_schema(self.obs_dim, self.act_dim);
+        let fields_match = batch.schema().fields().len() == expected.fields().len()
+            && batch
+                .schema()
+                .fields()
+                .iter()
+                .zip(expected.fields())
+                .all(|(a, b)| a.name() == b.name() && a.data_type() == b.data_type());
+        if !fields_match {
+            return Err(format!(
+                "schema does not match the lvrep transition schema (obs_dim {}, act_dim {}): {:?}",
+                self.obs_dim,
+                self.act_dim,
+                batch.schema().fields().iter().map(|f| format!("{}: {}", f.name(), f.data_type())).collect::<Vec<_>>()
+            ));
+        }
+        fn col<'a, T: 'static>(b: &'a RecordBatch, i: usize) -> &'a T {
+            b.column(i).as_any().downcast_ref::<T>().expect("type checked against the schema")
+        }
+        fn floats(b: &RecordBatch, i: usize, out: &mut Vec<f32>) -> Result<(), String> {
+            let list = col::<FixedSizeListArray>(b, i);
+            if list.null_count() > 0 {
+                return Err(format!("column {} has nulls", b.schema().field(i).name()));
+            }
+            let values = list.values().as_any().downcast_ref::<Float32Array>().expect("checked");
+            let dim = list.value_length() as usize;
+            let off = list.offset() * dim;
+            out.extend_from_slice(&values.values()[off..off + list.len() * dim]);
+            Ok(())
+        }
+        self.episode.extend(col::<UInt32Array>(batch, 0).values().iter());
+        self.step.extend(col::<UInt32Array>(batch, 1).values().iter());
+        floats(batch, 2, &mut self.obs)?;
+        floats(batch, 3, &mut self.action)?;
+        self.reward.extend(col::<Float32Array>(batch, 4).values().iter());
+        floats(batch, 5, &mut self.next_obs)?;
+        self.terminated.extend(col::<BooleanArray>(batch, 6).iter().map(|b| b.unwrap_or(false)));
+        self.truncated.extend(col::<BooleanArray>(batch, 7).iter().map(|b| b.unwrap_or(false)));
+        self.timestamp_ns.extend(col::<Int64Array>(batch, 8).iter());
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(episode: u32, step: u32, x: f32, terminated: bool) -> (u32, u32, [f32; 2], bool) {
+        (episode, step, [x, x + 1.0], terminated)
+    }
+
+    fn build(rows: &[(u32, u32, [f32; 2], bool)]) -> Transitions {
+        let mut t = Transitions::new(2, 1);
+        for (e, s, o, term) in rows {
+            t.push(&Row {
+                episode: *e,
+                step: *s,
+                obs: o,
+                action: &[o[0]],
+                reward: o[0],
+                next_obs: o,
+                terminated: *term,
+                truncated: false,
+                timestamp_ns: None,
+            });
+        }
+        t
+    }
+
+    #[test]
+    fn normalise_sorts_renumbers_and_flags_episode_ends() {
+        let t = build(&[row(9, 1, 3.0, true), row(4, 2, 2.0, false), row(4, 0, 1.0, false), row(9, 0, 4.0, false)]);
+        let n = t.normalise();
+        assert_eq!(n.episode, vec![0, 0, 1, 1]);
+        assert_eq!(n.step, vec![0, 2, 0, 1]);
+        assert_eq!(n.reward, vec![1.0, 2.0, 4.0, 3.0]);
+        assert_eq!(n.obs, vec![1.0, 2.0, 2.0, 3.0, 4.0, 5.0, 3.0, 4.0]);
+        assert_eq!(n.terminated, vec![false, false, false, true]);
+        // Episode 4's last kept row had no flag: the dataset's episode ends there.
+        assert_eq!(n.truncated, vec![false, true, false, false]);
+    }
+
+    #[test]
+    fn record_batch_round_trip() {
+        let t = build(&[row(0, 0, 1.0, false), row(0, 1, 2.0, true)]).normalise();
+        let batch = t.to_record_batch(0, t.len()).unwrap();
+        assert_eq!(batch.schema().as_ref(), &arrow_schema(2, 1));
+        let mut back = Transitions::new(2, 1);
+        back.extend_from_batch(&batch).unwrap();
+        assert_eq!(back, t);
+        let mut wrong = Transitions::new(3, 1);
+        assert!(wrong.extend_from_batch(&batch).is_err());
+    }
+}

@@ -1,0 +1,76 @@
+//! Readers and writers of file formats: MCAP messages, HDF5 arrays, Parquet
+//! tables. This layer turns bytes into typed values and Arrow columns and
+//! knows nothing of reinforcement learning; `dataset` gives them meaning.
+
+pub mod cdr;
+// pub mod hdf5;
+pub mod json;
+pub mod mcap;
+// pub mod parquet;
+pub mod protobuf;
+// pub mod ros2msg;
+pub mod value;
+
+pub use value::Value;
+
+use std::path::{Path, PathBuf};
+
+/// What went wrong reading or writing a file. Every variant names the file;
+/// `Invalid` also names the place in it (topic, key, message index or row).
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file's content is not what its format promises.
+    #[error("{}: {msg}", path.display())]
+    Invalid { path: PathBuf, msg: String },
+    /// A message or schema that does not decode (no file context yet: the
+    /// MCAP reader adds it).
+    #[error("{0}")]
+    Decode(String),
+    #[error("{}: writing Parquet: {source}", path.display())]
+    Parquet {
+        path: PathBuf,
+        #[source]
+        source: ::parquet::errors::ParquetError,
+    },
+    #[error("{}: Arrow: {source}", path.display())]
+    Arrow {
+        path: PathBuf,
+        #[source]
+        source: arrow::error::ArrowError,
+    },
+}
+
+impl Error {
+    pub fn io(path: &Path, source: std::io::Error) -> Self {
+        Error::Io { path: path.to_path_buf(), source }
+    }
+
+    pub fn invalid(path: &Path, msg: impl Into<String>) -> Self {
+        Error::Invalid { path: path.to_path_buf(), msg: msg.into() }
+    }
+
+    /// True when the error is the input's fault rather than ours or the
+    /// system's (a missing file counts as input; a failing disk does not).
+    pub fn is_bad_input(&self) -> bool {
+        match self {
+            Error::Io { source, .. } => matches!(
+                source.kind(),
+                std::io::ErrorKind::NotFound
+                    | std::io::ErrorKind::InvalidData
+                    | std::io::ErrorKind::UnexpectedEof
+                    | std::io::ErrorKind::IsADirectory
+                    | std::io::ErrorKind::PermissionDenied
+            ),
+            Error::Invalid { .. } | Error::Decode(_) => true,
+            Error::Parquet { .. } | Error::Arrow { .. } => false,
+        }
+    }
+}
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -1,0 +1,90 @@
+//! Protobuf messages decoded dynamically from the schema MCAP registers with
+//! them: a serialized `FileDescriptorSet` and the full message name.
+
+use prost::Message as _;
+use prost_reflect::{DescriptorPool, DynamicMessage, MessageDescriptor, ReflectMessage};
+
+use super::Value;
+
+/// Decodes messages of one protobuf type.
+#[derive(Debug, Clone)]
+pub struct ProtoDecoder {
+    descriptor: MessageDescriptor,
+}
+
+impl ProtoDecoder {
+    /// `schema_data` is a serialized `FileDescriptorSet`; `name` the fully
+    /// qualified message name (`lvrep.Transition`).
+    pub fn new(name: &str, schema_data: &[u8]) -> Result<Self, String> {
+        let fds = prost_types::FileDescriptorSet::decode(schema_data)
+            .map_err(|e| format!("schema `{name}` is not a valid FileDescriptorSet: {e}"))?;
+        let pool = DescriptorPool::from_file_descriptor_set(fds)
+            .map_err(|e| format!("schema `{name}`: invalid descriptors: {e}"))?;
+        let descriptor = pool
+            .get_message_by_name(name)
+            .ok_or_else(|| format!("schema does not define message `{name}`"))?;
+        Ok(ProtoDecoder { descriptor })
+    }
+
+    pub fn decode(&self, data: &[u8]) -> Result<Value, String> {
+        let msg = DynamicMessage::decode(self.descriptor.clone(), data)
+            .map_err(|e| format!("protobuf message does not decode as `{}`: {e}", self.descriptor.full_name()))?;
+        Ok(message_to_value(&msg))
+    }
+}
+
+fn message_to_value(msg: &DynamicMessage) -> Value {
+    let fields = msg
+        .descriptor()
+        .fields()
+        .map(|f| {
+            let v = msg.get_field(&f);
+            (f.name().to_owned(), to_value(&v))
+        })
+        .collect();
+    Value::Struct(fields)
+}
+
+fn to_value(v: &prost_reflect::Value) -> Value {
+    use prost_reflect::Value as P;
+    match v {
+        P::Bool(b) => Value::Bool(*b),
+        P::I32(x) => Value::Int(i64::from(*x)),
+        P::I64(x) => Value::Int(*x),
+        P::U32(x) => Value::UInt(u64::from(*x)),
+        P::U64(x) => Value::UInt(*x),
+        P::F32(x) => Value::Float(f64::from(*x)),
+        P::F64(x) => Value::Float(*x),
+        P::String(s) => Value::String(s.clone()),
+        P::Bytes(b) => Value::List(b.iter().map(|&x| Value::UInt(u64::from(x))).collect()),
+        P::EnumNumber(n) => Value::Int(i64::from(*n)),
+        P::Message(m) => message_to_value(m),
+        P::List(items) => {
+            let numbers: Option<Vec<f64>> = items
+                .iter()
+                .map(|i| match i {
+                    P::F32(x) => Some(f64::from(*x)),
+                    P::F64(x) => Some(*x),
+                    P::I32(x) => Some(f64::from(*x)),
+                    P::U32(x) => Some(f64::from(*x)),
+                    _ => None,
+                })
+                .collect();
+            match numbers {
+                Some(f) => Value::Floats(f),
+                None => Value::List(items.iter().map(to_value).collect()),
+            }
+        }
+        P::Map(m) => Value::Struct(
+            m.iter()
+                .map(|(k, v)| {
+                    let key = match k {
+                        prost_reflect::MapKey::String(s) => s.clone(),
+                        other => format!("{other:?}"),
+                    };
+                    (key, to_value(v))
+                })
+                .collect(),
+        ),
+    }
+}

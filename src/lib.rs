@@ -1,0 +1,11 @@
+//! lvrep: offline reinforcement learning with latent variable representations
+//! (LV-Rep, ICLR 2023) as a batch pipeline of cached stages. The binary in
+//! `main.rs` is a thin CLI over this library; see DESIGN.md for the map.
+
+pub mod dataset;
+pub mod io;
+pub mod progress;
+pub mod stages;
+
+/// The lvrep version recorded in datasets and cache keys.
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");

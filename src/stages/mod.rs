@@ -1,0 +1,66 @@
+//! Stages: one file a stage. A stage reads its inputs (files outside the
+//! cache, or the outputs of upstream stages), calls the library, and writes
+//! its outputs into a fresh directory that the cache then moves into place.
+//! The pipeline runner and the stand-alone commands both go through
+//! [`Stage`], so a stage behaves the same either way.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use crate::progress::Progress;
+
+/// Errors of a stage run.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error(transparent)]
+    Dataset(#[from] crate::dataset::Error),
+    #[error(transparent)]
+    Io(#[from] crate::io::Error),
+    /// The stage's config is wrong (unknown key, bad value).
+    #[error("stage `{stage}`: {msg}")]
+    Config { stage: String, msg: String },
+    /// An upstream output the stage needs is missing.
+    #[error("stage `{stage}`: {msg}")]
+    Missing { stage: String, msg: String },
+}
+
+impl Error {
+    pub fn is_bad_input(&self) -> bool {
+        match self {
+            Error::Dataset(e) => e.is_bad_input(),
+            Error::Io(e) => e.is_bad_input(),
+            Error::Config { .. } | Error::Missing { .. } => true,
+        }
+    }
+}
+
+/// What a stage is given when it runs.
+pub struct Context<'a> {
+    /// An empty directory for the stage's outputs (a temporary directory
+    /// inside the cache; renamed into place only when `run` succeeds).
+    pub out_dir: &'a Path,
+    /// Output directories of the upstream stages, by stage name.
+    pub upstream: &'a BTreeMap<String, PathBuf>,
+    /// Where relative paths in the config are resolved (the pipeline file's
+    /// project root, or the working directory for a stand-alone command).
+    pub root: &'a Path,
+    pub progress: &'a dyn Progress,
+}
+
+/// A stage: a pure function of its config, its inputs' content and the
+/// lvrep version, so its output can be cached under a key made of those.
+pub trait Stage: Send + Sync {
+    /// The stage kind (`ingest`, `fit`, ...), part of the cache key.
+    fn kind(&self) -> &'static str;
+    /// The resolved config values the stage reads, defaults filled in, as
+    /// JSON. Paths of external inputs are left out (their content is hashed
+    /// instead), so a moved project keeps its cache.
+    fn key_config(&self) -> serde_json::Value;
+    /// Files outside the cache the stage reads, relative to `root` or absolute.
+    fn external_inputs(&self) -> Vec<PathBuf>;
+    /// Names of the upstream stages whose outputs the stage reads.
+    fn upstream(&self) -> Vec<String>;
+    /// Runs the stage. Returns a JSON summary (metrics a report can show),
+    /// which is also stored as `summary.json` in the output.
+    fn run(&self, ctx: &Context<'_>) -> Result<serde_json::Value, Error>;
+}
