@@ -2,8 +2,10 @@
 //! (LV-Rep, ICLR 2023) as a batch pipeline of cached stages. The binary in
 //! `main.rs` is a thin CLI over this library; see DESIGN.md for the map.
 
+pub mod cache;
 pub mod dataset;
 pub mod io;
+pub mod pipeline;
 pub mod progress;
 pub mod stages;
 
