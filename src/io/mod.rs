@@ -6,7 +6,7 @@ pub mod cdr;
 // pub mod hdf5;
 pub mod json;
 pub mod mcap;
-// pub mod parquet;
+pub mod parquet;
 pub mod protobuf;
 // pub mod ros2msg;
 pub mod value;
