@@ -1,0 +1,117 @@
+//! Ingest throughput: a generated MCAP log of JSON transitions (zstd chunks,
+//! obs 17, action 6) into Parquet, three ways in the same run:
+//! - lvrep's ingest (the library call `lvrep ingest` makes),
+//! - the Python peer `scripts/bench_ingest.py ingest` (mcap + json + pyarrow),
+//! - the floor: reading the file's bytes and decompressing its chunks.
+//! Writes `reports/bench/ingest.json`. `LVREP_BENCH_TRANSITIONS` sets the
+//! log size (default 1,000,000); the log is generated once by the Python
+//! writer and kept in `target/bench-data/`.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use lvrep::dataset::ingest::{IngestSpec, ingest};
+use lvrep::progress::NoProgress;
+use mcap::read::LinearReader;
+use mcap::records::Record;
+
+fn python() -> PathBuf {
+    std::env::var_os("LVREP_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"))
+}
+
+fn script() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/bench_ingest.py")
+}
+
+/// Reads the bytes and decompresses every chunk: what any reader must do.
+fn floor(path: &Path) -> (f64, u64) {
+    let start = Instant::now();
+    let bytes = std::fs::read(path).expect("read the log");
+    let mut uncompressed = 0u64;
+    for rec in LinearReader::new(&bytes).expect("an MCAP file") {
+        if let Record::Chunk { header, data } = rec.expect("a record") {
+            let n = header.uncompressed_size as usize;
+            let out = match header.compression.as_str() {
+                "zstd" => zstd::bulk::decompress(&data, n).expect("zstd chunk"),
+                "" => data.to_vec(),
+                other => panic!("the bench log uses zstd, found {other}"),
+            };
+            uncompressed += out.len() as u64;
+        }
+    }
+    (start.elapsed().as_secs_f64(), uncompressed)
+}
+
+fn python_ingest(log: &Path, out: &Path) -> f64 {
+    let res = Command::new(python()).arg(script()).arg("ingest").arg(log).arg(out).output().expect("run python");
+    assert!(res.status.success(), "python ingest failed: {}", String::from_utf8_lossy(&res.stderr));
+    let line = String::from_utf8_lossy(&res.stdout);
+    let v: serde_json::Value = serde_json::from_str(line.trim().lines().last().unwrap_or("")).expect("python JSON line");
+    v["seconds"].as_f64().expect("seconds")
+}
+
+fn best(xs: &[f64]) -> f64 {
+    xs.iter().cloned().fold(f64::INFINITY, f64::min)
+}
+
+fn main() {
+    let n: u64 = std::env::var("LVREP_BENCH_TRANSITIONS").ok().and_then(|s| s.parse().ok()).unwrap_or(1_000_000);
+    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/bench-data");
+    std::fs::create_dir_all(&data).unwrap();
+    let log = data.join(format!("transitions-{n}.mcap"));
+    if !log.exists() {
+        eprintln!("generating {} with the Python mcap writer", log.display());
+        let st = Command::new(python())
+            .arg(script())
+            .args(["gen"])
+            .arg(&log)
+            .args(["--transitions", &n.to_string()])
+            .status()
+            .expect("run python");
+        assert!(st.success());
+    }
+    let file_bytes = std::fs::metadata(&log).unwrap().len();
+    let out_rs = data.join("ours.parquet");
+    let out_py = data.join("python.parquet");
+    let spec = IngestSpec { inputs: vec![log.clone()], ..Default::default() };
+    let repeats = 3;
+    let (mut ours, mut floors, mut py) = (vec![], vec![], vec![]);
+    let mut uncompressed = 0;
+    for r in 0..repeats {
+        let (f, u) = floor(&log);
+        floors.push(f);
+        uncompressed = u;
+        let start = Instant::now();
+        let report = ingest(&spec, &out_rs, &NoProgress).expect("ingest");
+        ours.push(start.elapsed().as_secs_f64());
+        assert_eq!(report.meta.transitions, n);
+        // Python is slow: two runs are enough to see its best.
+        if r < 2 {
+            py.push(python_ingest(&log, &out_py));
+        }
+        eprintln!("repeat {r}: ours {:.3}s floor {:.3}s python {:?}", ours[r], floors[r], py.last());
+    }
+    let (o, f, p) = (best(&ours), best(&floors), best(&py));
+    let result = serde_json::json!({
+        "bench": "ingest",
+        "what": "MCAP (JSON transitions, zstd chunks, obs 17, action 6) -> zstd Parquet, sorted by (episode, step)",
+        "transitions": n,
+        "file_bytes": file_bytes,
+        "uncompressed_bytes": uncompressed,
+        "threads": rayon::current_num_threads(),
+        "repeats": {"ours": ours, "floor": floors, "python": py},
+        "best_seconds": {"ours": o, "floor": f, "python": p},
+        "transitions_per_second": {"ours": n as f64 / o, "python": n as f64 / p},
+        "speedup_vs_python": p / o,
+        "ratio_to_floor": o / f,
+        "aims": {"speedup_vs_python": ">= 10", "ratio_to_floor": "<= 3"},
+        "lvrep_version": lvrep::VERSION,
+    });
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("reports/bench");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("ingest.json"), serde_json::to_string_pretty(&result).unwrap() + "\n").unwrap();
+    println!("{}", serde_json::to_string_pretty(&result).unwrap());
+}
