@@ -65,7 +65,9 @@ impl KeyParts {
             "inputs": self.inputs.iter().map(|i| i.sha256.as_str()).collect::<Vec<_>>(),
             "upstream": self.upstream.iter().map(|u| u.key.as_str()).collect::<Vec<_>>(),
         });
-        blake3::hash(canonical_json(&hashed).as_bytes()).to_hex().to_string()
+        blake3::hash(canonical_json(&hashed).as_bytes())
+            .to_hex()
+            .to_string()
     }
 }
 
@@ -116,7 +118,10 @@ fn write_canonical(value: &Value, out: &mut String) {
 pub fn explain(prev: &KeyParts, cur: &KeyParts) -> Vec<String> {
     let mut why = Vec::new();
     if prev.version != cur.version {
-        why.push(format!("lvrep version changed {} → {}", prev.version, cur.version));
+        why.push(format!(
+            "lvrep version changed {} → {}",
+            prev.version, cur.version
+        ));
     }
     if prev.kind != cur.kind {
         why.push(format!("stage kind changed: {} → {}", prev.kind, cur.kind));
@@ -145,7 +150,13 @@ fn show(value: &Value) -> String {
 }
 
 fn diff_config(path: &str, prev: &Value, cur: &Value, why: &mut Vec<String>) {
-    let join = |k: &str| if path.is_empty() { k.to_string() } else { format!("{path}.{k}") };
+    let join = |k: &str| {
+        if path.is_empty() {
+            k.to_string()
+        } else {
+            format!("{path}.{k}")
+        }
+    };
     match (prev, cur) {
         (Value::Object(a), Value::Object(b)) => {
             let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
@@ -164,16 +175,27 @@ fn diff_config(path: &str, prev: &Value, cur: &Value, why: &mut Vec<String>) {
         _ if path.is_empty() => {
             why.push(format!("config changed: {} → {}", show(prev), show(cur)));
         }
-        _ => why.push(format!("config `{path}` changed: {} → {}", show(prev), show(cur))),
+        _ => why.push(format!(
+            "config `{path}` changed: {} → {}",
+            show(prev),
+            show(cur)
+        )),
     }
 }
 
 fn explain_inputs(prev: &[InputHash], cur: &[InputHash], why: &mut Vec<String>) {
     let prev_paths: Vec<&str> = prev.iter().map(|i| i.path.as_str()).collect();
     let cur_paths: Vec<&str> = cur.iter().map(|i| i.path.as_str()).collect();
-    let added: Vec<&str> = cur_paths.iter().copied().filter(|p| !prev_paths.contains(p)).collect();
-    let removed: Vec<&str> =
-        prev_paths.iter().copied().filter(|p| !cur_paths.contains(p)).collect();
+    let added: Vec<&str> = cur_paths
+        .iter()
+        .copied()
+        .filter(|p| !prev_paths.contains(p))
+        .collect();
+    let removed: Vec<&str> = prev_paths
+        .iter()
+        .copied()
+        .filter(|p| !cur_paths.contains(p))
+        .collect();
     if !added.is_empty() || !removed.is_empty() {
         let mut parts = Vec::new();
         if !added.is_empty() {
@@ -229,7 +251,11 @@ fn explain_upstream(prev: &[UpstreamKey], cur: &[UpstreamKey], why: &mut Vec<Str
 }
 
 fn quoted_list(items: &[&str]) -> String {
-    items.iter().map(|s| format!("`{s}`")).collect::<Vec<_>>().join(", ")
+    items
+        .iter()
+        .map(|s| format!("`{s}`"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// A file modified this recently is not memoised: a write landing within
@@ -270,7 +296,10 @@ impl HashMemo {
             },
             Err(_) => BTreeMap::new(),
         };
-        HashMemo { entries, fresh: BTreeMap::new() }
+        HashMemo {
+            entries,
+            fresh: BTreeMap::new(),
+        }
     }
 
     /// True when there is something to save.
@@ -286,8 +315,10 @@ impl HashMemo {
         let mut merged = HashMemo::load(path).entries;
         merged.append(&mut self.fresh.clone());
         merged.retain(|p, _| Path::new(p).exists());
-        let bytes = serde_json::to_vec(&merged)
-            .map_err(|source| Error::Json { path: path.to_path_buf(), source })?;
+        let bytes = serde_json::to_vec(&merged).map_err(|source| Error::Json {
+            path: path.to_path_buf(),
+            source,
+        })?;
         super::store::write_atomic(path, &bytes)?;
         self.entries = merged;
         self.fresh.clear();
@@ -394,7 +425,9 @@ fn hash_file(
     let mut hasher = Sha256::new();
     let mut buf = vec![0u8; 1 << 20];
     loop {
-        let n = file.read(&mut buf).map_err(|source| Error::input(path, source))?;
+        let n = file
+            .read(&mut buf)
+            .map_err(|source| Error::input(path, source))?;
         if n == 0 {
             break;
         }
@@ -410,7 +443,14 @@ fn hash_file(
     if let Some(ns) = mtime_ns
         && settled
     {
-        memo.insert(canon, MemoEntry { size, mtime_ns: ns, sha256: sha.clone() });
+        memo.insert(
+            canon,
+            MemoEntry {
+                size,
+                mtime_ns: ns,
+                sha256: sha.clone(),
+            },
+        );
     }
     Ok(sha)
 }
@@ -435,8 +475,14 @@ mod tests {
             kind: "ingest".into(),
             version: "0.1.0".into(),
             config: json!({"max_gap_ms": 50, "align": {"mode": "latest", "tol": 0.5}}),
-            inputs: vec![InputHash { path: "a.mcap".into(), sha256: "aa".into() }],
-            upstream: vec![UpstreamKey { name: "dataset".into(), key: "k1".into() }],
+            inputs: vec![InputHash {
+                path: "a.mcap".into(),
+                sha256: "aa".into(),
+            }],
+            upstream: vec![UpstreamKey {
+                name: "dataset".into(),
+                key: "k1".into(),
+            }],
         }
     }
 
@@ -489,7 +535,10 @@ mod tests {
         cur.config["align"]["mode"] = json!("linear");
         cur.config["new"] = json!(true);
         cur.inputs[0].sha256 = "bb".into();
-        cur.inputs.push(InputHash { path: "b.mcap".into(), sha256: "cc".into() });
+        cur.inputs.push(InputHash {
+            path: "b.mcap".into(),
+            sha256: "cc".into(),
+        });
         cur.upstream[0].key = "k2".into();
         let why = explain(&prev, &cur);
         assert_eq!(
@@ -510,7 +559,10 @@ mod tests {
     #[test]
     fn explain_reports_removals_and_reordering() {
         let mut prev = parts();
-        prev.inputs.push(InputHash { path: "b.mcap".into(), sha256: "bb".into() });
+        prev.inputs.push(InputHash {
+            path: "b.mcap".into(),
+            sha256: "bb".into(),
+        });
         let mut cur = prev.clone();
         cur.inputs.reverse();
         assert_eq!(explain(&prev, &cur), vec!["inputs reordered"]);
@@ -534,12 +586,19 @@ mod tests {
         fs::write(&f, b"abc").expect("write");
         let mut memo = HashMemo::default();
         let sha = hash_path(&f, &mut memo, &NoProgress).expect("hash");
-        assert_eq!(sha, "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+        assert_eq!(
+            sha,
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
         // Just written: too fresh to trust its mtime.
         assert!(!memo.is_dirty());
 
         let old = SystemTime::now() - Duration::from_secs(3600);
-        fs::File::options().write(true).open(&f).and_then(|h| h.set_modified(old)).expect("mtime");
+        fs::File::options()
+            .write(true)
+            .open(&f)
+            .and_then(|h| h.set_modified(old))
+            .expect("mtime");
         hash_path(&f, &mut memo, &NoProgress).expect("hash");
         assert!(memo.is_dirty());
         let memo_path = dir.path().join("hashes.json");
@@ -548,12 +607,20 @@ mod tests {
         // The memo is trusted while size and mtime hold, even if the content
         // was swapped behind its back...
         fs::write(&f, b"abd").expect("write");
-        fs::File::options().write(true).open(&f).and_then(|h| h.set_modified(old)).expect("mtime");
+        fs::File::options()
+            .write(true)
+            .open(&f)
+            .and_then(|h| h.set_modified(old))
+            .expect("mtime");
         let mut memo = HashMemo::load(&memo_path);
         assert_eq!(hash_path(&f, &mut memo, &NoProgress).expect("hash"), sha);
         // ...and re-read once the mtime moves.
         let older = old - Duration::from_secs(1);
-        fs::File::options().write(true).open(&f).and_then(|h| h.set_modified(older)).expect("mtime");
+        fs::File::options()
+            .write(true)
+            .open(&f)
+            .and_then(|h| h.set_modified(older))
+            .expect("mtime");
         assert_ne!(hash_path(&f, &mut memo, &NoProgress).expect("hash"), sha);
     }
 
@@ -571,8 +638,11 @@ mod tests {
         let hb = hash_path(&b.path().join("d"), &mut memo, &NoProgress).expect("hash");
         assert_eq!(ha, hb);
 
-        fs::rename(b.path().join("d/sub/two.txt"), b.path().join("d/sub/three.txt"))
-            .expect("rename");
+        fs::rename(
+            b.path().join("d/sub/two.txt"),
+            b.path().join("d/sub/three.txt"),
+        )
+        .expect("rename");
         let hb = hash_path(&b.path().join("d"), &mut memo, &NoProgress).expect("hash");
         assert_ne!(ha, hb);
     }

@@ -30,14 +30,20 @@ impl EntryLock {
             }
             Err(TryLockError::Error(e)) => return Err(Error::io(path, e)),
         }
-        Ok(EntryLock { file, path: path.to_path_buf() })
+        Ok(EntryLock {
+            file,
+            path: path.to_path_buf(),
+        })
     }
 
     /// Takes the lock if nobody holds it.
     pub fn try_acquire(path: &Path) -> Result<Option<EntryLock>> {
         let file = open(path)?;
         match file.try_lock() {
-            Ok(()) => Ok(Some(EntryLock { file, path: path.to_path_buf() })),
+            Ok(()) => Ok(Some(EntryLock {
+                file,
+                path: path.to_path_buf(),
+            })),
             Err(TryLockError::WouldBlock) => Ok(None),
             Err(TryLockError::Error(e)) => Err(Error::io(path, e)),
         }

@@ -54,11 +54,17 @@ pub enum Error {
 
 impl Error {
     pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
-        Error::Io { path: path.to_path_buf(), source }
+        Error::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 
     pub(crate) fn input(path: &Path, source: std::io::Error) -> Self {
-        Error::Input { path: path.to_path_buf(), source }
+        Error::Input {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 
     /// True when the error is the user's input's fault (a missing or

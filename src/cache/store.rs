@@ -104,7 +104,12 @@ impl Cache {
     /// Opens (creating it if needed) the cache at `root`, and removes
     /// temporary directories that dead runs left behind.
     pub fn open(root: &Path) -> Result<Cache> {
-        for dir in [root.to_path_buf(), root.join("tmp"), root.join("locks"), root.join("last")] {
+        for dir in [
+            root.to_path_buf(),
+            root.join("tmp"),
+            root.join("locks"),
+            root.join("last"),
+        ] {
             fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
         }
         // Marks the directory as regenerable for backup tools
@@ -117,7 +122,10 @@ impl Cache {
                   # This directory is an lvrep stage cache; it can be deleted.\n",
             )?;
         }
-        let cache = Cache { memo: Mutex::new(HashMemo::load(&root.join("hashes.json"))), root: root.to_path_buf() };
+        let cache = Cache {
+            memo: Mutex::new(HashMemo::load(&root.join("hashes.json"))),
+            root: root.to_path_buf(),
+        };
         cache.remove_stale_temps();
         Ok(cache)
     }
@@ -163,7 +171,11 @@ impl Cache {
             .prefix(&format!("{key}.{}.", std::process::id()))
             .tempdir_in(&tmp)
             .map_err(|e| Error::io(&tmp, e))?;
-        Ok(Pending { dir, key: key.to_string(), root: self.root.clone() })
+        Ok(Pending {
+            dir,
+            key: key.to_string(),
+            root: self.root.clone(),
+        })
     }
 
     /// The content hash of an external input (see [`key::hash_path`]),
@@ -182,7 +194,10 @@ impl Cache {
     }
 
     fn last_path(&self, pipeline: &str, stage: &str) -> PathBuf {
-        self.root.join("last").join(file_name(pipeline)).join(format!("{}.json", file_name(stage)))
+        self.root
+            .join("last")
+            .join(file_name(pipeline))
+            .join(format!("{}.json", file_name(stage)))
     }
 
     /// The key components computed for this stage last time, if any.
@@ -204,8 +219,14 @@ impl Cache {
         if let Some(dir) = path.parent() {
             fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         }
-        let last = Last { key: parts.key(), parts: parts.clone() };
-        let bytes = serde_json::to_vec_pretty(&last).map_err(|source| Error::Json { path: path.clone(), source })?;
+        let last = Last {
+            key: parts.key(),
+            parts: parts.clone(),
+        };
+        let bytes = serde_json::to_vec_pretty(&last).map_err(|source| Error::Json {
+            path: path.clone(),
+            source,
+        })?;
         write_atomic(&path, &bytes)
     }
 
@@ -214,7 +235,9 @@ impl Cache {
     /// Failures only leave litter, so they are logged, not returned.
     fn remove_stale_temps(&self) {
         let tmp = self.root.join("tmp");
-        let Ok(entries) = fs::read_dir(&tmp) else { return };
+        let Ok(entries) = fs::read_dir(&tmp) else {
+            return;
+        };
         let now = SystemTime::now();
         for entry in entries.flatten() {
             let path = entry.path();
@@ -241,8 +264,11 @@ impl Cache {
             } else {
                 None
             };
-            let removed =
-                if path.is_dir() { fs::remove_dir_all(&path) } else { fs::remove_file(&path) };
+            let removed = if path.is_dir() {
+                fs::remove_dir_all(&path)
+            } else {
+                fs::remove_file(&path)
+            };
             match removed {
                 Ok(()) => tracing::debug!("removed stale {}", path.display()),
                 Err(e) => tracing::warn!("{}: cannot remove stale temporary: {e}", path.display()),
@@ -270,11 +296,15 @@ impl Pending {
     /// `<cache>/<key>`, replacing an existing entry (a forced rerun or a
     /// damaged entry). Call with the entry's lock held.
     pub fn commit(self, record: &Record) -> Result<PathBuf> {
-        let summary = serde_json::to_vec_pretty(&record.summary)
-            .map_err(|source| Error::Json { path: self.path().join(SUMMARY), source })?;
+        let summary = serde_json::to_vec_pretty(&record.summary).map_err(|source| Error::Json {
+            path: self.path().join(SUMMARY),
+            source,
+        })?;
         write_synced(&self.path().join(SUMMARY), &summary)?;
-        let rec = serde_json::to_vec_pretty(record)
-            .map_err(|source| Error::Json { path: self.path().join(RECORD), source })?;
+        let rec = serde_json::to_vec_pretty(record).map_err(|source| Error::Json {
+            path: self.path().join(RECORD),
+            source,
+        })?;
         write_synced(&self.path().join(RECORD), &rec)?;
 
         let target = self.root.join(&self.key);
@@ -313,7 +343,9 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = path.parent().unwrap_or(Path::new("."));
     let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| Error::io(dir, e))?;
     tmp.write_all(bytes).map_err(|e| Error::io(tmp.path(), e))?;
-    tmp.as_file().sync_all().map_err(|e| Error::io(tmp.path(), e))?;
+    tmp.as_file()
+        .sync_all()
+        .map_err(|e| Error::io(tmp.path(), e))?;
     tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
     Ok(())
 }
@@ -396,7 +428,9 @@ mod tests {
     }
 
     fn temp_entries(cache: &Cache) -> usize {
-        fs::read_dir(cache.root().join("tmp")).expect("tmp dir").count()
+        fs::read_dir(cache.root().join("tmp"))
+            .expect("tmp dir")
+            .count()
     }
 
     #[test]
@@ -413,9 +447,13 @@ mod tests {
         let rec = record(&p, json!({"n": 1}));
         let at = pending.commit(&rec).expect("commit");
         assert_eq!(at, cache.entry_dir(&key));
-        assert_eq!(fs::read_to_string(at.join("out.txt")).expect("read"), "hello");
+        assert_eq!(
+            fs::read_to_string(at.join("out.txt")).expect("read"),
+            "hello"
+        );
         let summary: Value =
-            serde_json::from_slice(&fs::read(at.join("summary.json")).expect("read")).expect("json");
+            serde_json::from_slice(&fs::read(at.join("summary.json")).expect("read"))
+                .expect("json");
         assert_eq!(summary, json!({"n": 1}));
         match cache.lookup(&key) {
             Lookup::Hit(r) => assert_eq!(*r, rec),
@@ -426,8 +464,13 @@ mod tests {
         // A second commit (a forced rerun) replaces the entry.
         let pending = cache.begin(&key).expect("begin");
         fs::write(pending.path().join("out.txt"), "again").expect("write");
-        pending.commit(&record(&p, json!({"n": 2}))).expect("commit");
-        assert_eq!(fs::read_to_string(at.join("out.txt")).expect("read"), "again");
+        pending
+            .commit(&record(&p, json!({"n": 2})))
+            .expect("commit");
+        assert_eq!(
+            fs::read_to_string(at.join("out.txt")).expect("read"),
+            "again"
+        );
         assert_eq!(temp_entries(&cache), 0);
     }
 
@@ -462,10 +505,16 @@ mod tests {
         let (dead, live) = ("a".repeat(64), "b".repeat(64));
         let old = SystemTime::now() - Duration::from_secs(2 * 24 * 3600);
         let mut paths = Vec::new();
-        for name in [format!("{dead}.1.x"), format!("{live}.2.y"), "junk".to_string()] {
+        for name in [
+            format!("{dead}.1.x"),
+            format!("{live}.2.y"),
+            "junk".to_string(),
+        ] {
             let p = root.join("tmp").join(name);
             fs::create_dir_all(&p).expect("mkdir");
-            fs::File::open(&p).and_then(|f| f.set_modified(old)).expect("mtime");
+            fs::File::open(&p)
+                .and_then(|f| f.set_modified(old))
+                .expect("mtime");
             paths.push(p);
         }
         let fresh = root.join("tmp").join(format!("{dead}.3.z"));
@@ -474,7 +523,10 @@ mod tests {
 
         Cache::open(&root).expect("reopen");
         assert!(!paths[0].exists(), "old and unlocked: removed");
-        assert!(paths[1].exists(), "old but its run still holds the lock: kept");
+        assert!(
+            paths[1].exists(),
+            "old but its run still holds the lock: kept"
+        );
         assert!(!paths[2].exists(), "old and not an entry: removed");
         assert!(fresh.exists(), "recent: kept");
     }

@@ -37,7 +37,11 @@ pub enum Error {
     Spec { path: PathBuf, msg: String },
     /// One stage's entry in the spec is wrong (no `kind`, unknown upstream).
     #[error("{}: stage `{stage}`: {msg}", path.display())]
-    StageSpec { path: PathBuf, stage: String, msg: String },
+    StageSpec {
+        path: PathBuf,
+        stage: String,
+        msg: String,
+    },
     /// The stage factory refused a stage's config (unknown kind or key, bad
     /// value).
     #[error("{}: {}", path.display(), with_stage(stage, source))]
@@ -102,7 +106,11 @@ impl Error {
     }
 
     pub(crate) fn stage_spec(path: &Path, stage: &str, msg: impl Into<String>) -> Self {
-        Error::StageSpec { path: path.to_path_buf(), stage: stage.to_string(), msg: msg.into() }
+        Error::StageSpec {
+            path: path.to_path_buf(),
+            stage: stage.to_string(),
+            msg: msg.into(),
+        }
     }
 }
 
@@ -111,7 +119,11 @@ impl Error {
 fn with_stage(stage: &str, source: &crate::stages::Error) -> String {
     let msg = source.to_string();
     let prefix = format!("stage `{stage}`");
-    if msg.starts_with(&prefix) { msg } else { format!("{prefix}: {msg}") }
+    if msg.starts_with(&prefix) {
+        msg
+    } else {
+        format!("{prefix}: {msg}")
+    }
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -88,15 +88,22 @@ pub struct Plan {
 /// Builds every stage and orders them; all spec errors (unknown kind or
 /// key, unknown upstream, cycle) surface here, before anything runs.
 pub fn plan(spec: &Spec, factory: &Factory<'_>) -> Result<Plan> {
-    let env = StageEnv { root: spec.root(), seed: spec.seed };
+    let env = StageEnv {
+        root: spec.root(),
+        seed: spec.seed,
+    };
     let mut built = Vec::with_capacity(spec.stages.len());
     for s in &spec.stages {
-        let stage = factory(&s.kind, &s.name, &s.config, &env).map_err(|source| Error::Factory {
-            path: spec.path.clone(),
-            stage: s.name.clone(),
-            source,
-        })?;
-        built.push(PlannedStage { name: s.name.clone(), stage });
+        let stage =
+            factory(&s.kind, &s.name, &s.config, &env).map_err(|source| Error::Factory {
+                path: spec.path.clone(),
+                stage: s.name.clone(),
+                source,
+            })?;
+        built.push(PlannedStage {
+            name: s.name.clone(),
+            stage,
+        });
     }
 
     let deps: Vec<Vec<usize>> = built
@@ -107,7 +114,11 @@ pub fn plan(spec: &Spec, factory: &Factory<'_>) -> Result<Plan> {
                 .iter()
                 .map(|u| {
                     built.iter().position(|q| &q.name == u).ok_or_else(|| {
-                        Error::stage_spec(&spec.path, &p.name, format!("unknown upstream stage `{u}`"))
+                        Error::stage_spec(
+                            &spec.path,
+                            &p.name,
+                            format!("unknown upstream stage `{u}`"),
+                        )
                     })
                 })
                 .collect::<Result<Vec<usize>>>()
@@ -131,25 +142,36 @@ pub fn plan(spec: &Spec, factory: &Factory<'_>) -> Result<Plan> {
                     .into_iter()
                     .map(|i| built[i].name.clone())
                     .collect();
-                return Err(Error::Cycle { path: spec.path.clone(), cycle });
+                return Err(Error::Cycle {
+                    path: spec.path.clone(),
+                    cycle,
+                });
             }
         }
     }
 
     let mut slots: Vec<Option<PlannedStage>> = built.into_iter().map(Some).collect();
     let stages = order.into_iter().filter_map(|i| slots[i].take()).collect();
-    Ok(Plan { pipeline: spec.name.clone(), root: env.root, stages })
+    Ok(Plan {
+        pipeline: spec.name.clone(),
+        root: env.root,
+        stages,
+    })
 }
 
 /// A cycle among the unplaced stages, as a path that returns to its start
 /// (`a → b → a`). Every unplaced stage has an unplaced dependency (else it
 /// would be ready), so following those must revisit a stage.
 fn find_cycle(deps: &[Vec<usize>], placed: &[bool]) -> Vec<usize> {
-    let Some(start) = (0..deps.len()).find(|&i| !placed[i]) else { return Vec::new() };
+    let Some(start) = (0..deps.len()).find(|&i| !placed[i]) else {
+        return Vec::new();
+    };
     let mut path = vec![start];
     let mut cur = start;
     loop {
-        let Some(&next) = deps[cur].iter().find(|&&d| !placed[d]) else { return path };
+        let Some(&next) = deps[cur].iter().find(|&&d| !placed[d]) else {
+            return path;
+        };
         if let Some(pos) = path.iter().position(|&p| p == next) {
             let mut cycle = path.split_off(pos);
             cycle.push(next);
@@ -180,8 +202,10 @@ pub fn run(
             });
         }
     }
-    let cache =
-        Cache::open(&opts.cache_dir).map_err(|source| Error::Cache { stage: None, source })?;
+    let cache = Cache::open(&opts.cache_dir).map_err(|source| Error::Cache {
+        stage: None,
+        source,
+    })?;
     let mut done: Vec<StageOutcome> = Vec::with_capacity(plan.stages.len());
     for p in &plan.stages {
         if progress::interrupted() {
@@ -227,23 +251,39 @@ pub fn run_stage(
     on_event: &mut dyn FnMut(Event<'_>),
 ) -> Result<StageOutcome> {
     let t0 = Instant::now();
-    let cache_err = |source| Error::Cache { stage: Some(job.name.to_string()), source };
+    let cache_err = |source| Error::Cache {
+        stage: Some(job.name.to_string()),
+        source,
+    };
 
     let mut up_keys = Vec::new();
     let mut up_dirs = BTreeMap::new();
     for name in job.stage.upstream() {
-        let o = upstream.iter().find(|o| o.name == name).ok_or_else(|| Error::MissingUpstream {
-            stage: job.name.to_string(),
-            upstream: name.clone(),
-        })?;
-        up_keys.push(UpstreamKey { name: name.clone(), key: o.key.clone() });
+        let o = upstream
+            .iter()
+            .find(|o| o.name == name)
+            .ok_or_else(|| Error::MissingUpstream {
+                stage: job.name.to_string(),
+                upstream: name.clone(),
+            })?;
+        up_keys.push(UpstreamKey {
+            name: name.clone(),
+            key: o.key.clone(),
+        });
         up_dirs.insert(name, o.dir.clone());
     }
     let mut inputs = Vec::new();
     for given in job.stage.external_inputs() {
-        let resolved = if given.is_absolute() { given.clone() } else { job.root.join(&given) };
+        let resolved = if given.is_absolute() {
+            given.clone()
+        } else {
+            job.root.join(&given)
+        };
         let sha256 = cache.hash_input(&resolved, progress).map_err(cache_err)?;
-        inputs.push(InputHash { path: shown_path(&given, job.root), sha256 });
+        inputs.push(InputHash {
+            path: shown_path(&given, job.root),
+            sha256,
+        });
     }
     let parts = KeyParts {
         kind: job.stage.kind().to_string(),
@@ -255,7 +295,9 @@ pub fn run_stage(
     let key = parts.key();
 
     let reused = |record: &Record| -> Result<StageOutcome> {
-        cache.remember(job.pipeline, job.name, &parts).map_err(cache_err)?;
+        cache
+            .remember(job.pipeline, job.name, &parts)
+            .map_err(cache_err)?;
         Ok(StageOutcome {
             name: job.name.to_string(),
             kind: parts.kind.clone(),
@@ -289,28 +331,49 @@ pub fn run_stage(
     }
 
     let why = if job.explain {
-        reasons(cache.last(job.pipeline, job.name).as_ref(), &parts, &found, job.force)
+        reasons(
+            cache.last(job.pipeline, job.name).as_ref(),
+            &parts,
+            &found,
+            job.force,
+        )
     } else {
         Vec::new()
     };
-    on_event(Event::Started { name: job.name, why: &why });
+    on_event(Event::Started {
+        name: job.name,
+        why: &why,
+    });
 
     let pending = cache.begin(&key).map_err(cache_err)?;
-    let ctx = Context { out_dir: pending.path(), upstream: &up_dirs, root: job.root, progress };
+    let ctx = Context {
+        out_dir: pending.path(),
+        upstream: &up_dirs,
+        root: job.root,
+        progress,
+    };
     let started = SystemTime::now();
     let t_run = Instant::now();
     // On error `pending` drops here and takes the partial output with it.
-    let summary = job
-        .stage
-        .run(&ctx)
-        .map_err(|source| Error::Run { stage: job.name.to_string(), source })?;
-    let record =
-        Record::new(job.pipeline, job.name, &parts, started, t_run.elapsed().as_secs_f64(), summary);
+    let summary = job.stage.run(&ctx).map_err(|source| Error::Run {
+        stage: job.name.to_string(),
+        source,
+    })?;
+    let record = Record::new(
+        job.pipeline,
+        job.name,
+        &parts,
+        started,
+        t_run.elapsed().as_secs_f64(),
+        summary,
+    );
     let dir = pending.commit(&record).map_err(cache_err)?;
     // Remembered only once the entry exists, so a failed run is explained
     // next time against the last good one ("config x changed"), not as a
     // cleared cache.
-    cache.remember(job.pipeline, job.name, &parts).map_err(cache_err)?;
+    cache
+        .remember(job.pipeline, job.name, &parts)
+        .map_err(cache_err)?;
 
     let outcome = StageOutcome {
         name: job.name.to_string(),
@@ -404,7 +467,10 @@ mod tests {
             });
         }
         let up = match config.get("after") {
-            Some(toml::Value::Array(a)) => a.iter().filter_map(|v| v.as_str().map(String::from)).collect(),
+            Some(toml::Value::Array(a)) => a
+                .iter()
+                .filter_map(|v| v.as_str().map(String::from))
+                .collect(),
             _ => Vec::new(),
         };
         Ok(Box::new(Node { up }))
@@ -412,7 +478,11 @@ mod tests {
 
     fn planned(text: &str) -> Result<Vec<String>> {
         let spec = super::super::parse(text, Path::new("/p/demo.toml"))?;
-        Ok(plan(&spec, &node_factory)?.stages.into_iter().map(|s| s.name).collect())
+        Ok(plan(&spec, &node_factory)?
+            .stages
+            .into_iter()
+            .map(|s| s.name)
+            .collect())
     }
 
     #[test]
@@ -440,11 +510,18 @@ mod tests {
 
     #[test]
     fn plan_errors_name_file_and_stage() {
-        let err = planned("[stages.a]\nkind = \"node\"\nafter = [\"ghost\"]\n").expect_err("upstream");
-        assert_eq!(err.to_string(), "/p/demo.toml: stage `a`: unknown upstream stage `ghost`");
+        let err =
+            planned("[stages.a]\nkind = \"node\"\nafter = [\"ghost\"]\n").expect_err("upstream");
+        assert_eq!(
+            err.to_string(),
+            "/p/demo.toml: stage `a`: unknown upstream stage `ghost`"
+        );
 
         let err = planned("[stages.a]\nkind = \"nope\"\n").expect_err("kind");
-        assert_eq!(err.to_string(), "/p/demo.toml: stage `a`: unknown kind `nope`");
+        assert_eq!(
+            err.to_string(),
+            "/p/demo.toml: stage `a`: unknown kind `nope`"
+        );
         assert!(err.is_bad_input());
 
         let err = planned(
@@ -452,7 +529,10 @@ mod tests {
              [stages.b]\nkind = \"node\"\nafter = [\"a\", \"x\"]\n[stages.c]\nkind = \"node\"\nafter = [\"b\"]\n",
         )
         .expect_err("cycle");
-        assert_eq!(err.to_string(), "/p/demo.toml: dependency cycle: a → b → c → a");
+        assert_eq!(
+            err.to_string(),
+            "/p/demo.toml: dependency cycle: a → b → c → a"
+        );
 
         let err = planned("[stages.a]\nkind = \"node\"\nafter = [\"a\"]\n").expect_err("self");
         assert_eq!(err.to_string(), "/p/demo.toml: dependency cycle: a → a");
@@ -461,7 +541,10 @@ mod tests {
     #[test]
     fn shown_paths_are_relative_to_the_root_when_inside_it() {
         let root = Path::new("/proj/pipelines");
-        assert_eq!(shown_path(Path::new("/proj/pipelines/../d/x.mcap"), root), "../d/x.mcap");
+        assert_eq!(
+            shown_path(Path::new("/proj/pipelines/../d/x.mcap"), root),
+            "../d/x.mcap"
+        );
         assert_eq!(shown_path(Path::new("d/x.mcap"), root), "d/x.mcap");
         assert_eq!(shown_path(Path::new("/data/x.mcap"), root), "/data/x.mcap");
     }
@@ -475,7 +558,10 @@ mod tests {
             inputs: vec![],
             upstream: vec![],
         };
-        assert_eq!(reasons(None, &parts, &Lookup::Missing, false), ["no cached output (first run)"]);
+        assert_eq!(
+            reasons(None, &parts, &Lookup::Missing, false),
+            ["no cached output (first run)"]
+        );
         assert_eq!(
             reasons(Some(&parts), &parts, &Lookup::Missing, false),
             ["cached entry missing (cache cleared?)"]

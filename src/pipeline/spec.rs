@@ -42,25 +42,37 @@ impl Spec {
     /// The directory holding the pipeline file, against which relative paths
     /// in stage configs are resolved.
     pub fn root(&self) -> PathBuf {
-        self.path.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."))
+        self.path
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from("."))
     }
 }
 
 /// Reads and checks a pipeline file.
 pub fn load(path: &Path) -> Result<Spec> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|source| Error::Read { path: path.to_path_buf(), source })?;
-    let abs = std::path::absolute(path)
-        .map_err(|source| Error::Read { path: path.to_path_buf(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| Error::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let abs = std::path::absolute(path).map_err(|source| Error::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
     parse(&text, &abs)
 }
 
 /// Parses a pipeline file's text; `path` names it in errors, gives the
 /// default name (its stem) and the root (its directory).
 pub fn parse(text: &str, path: &Path) -> Result<Spec> {
-    let doc: toml::Table =
-        toml::from_str(text).map_err(|source| Error::Parse { path: path.to_path_buf(), source })?;
-    let spec_err = |msg: String| Error::Spec { path: path.to_path_buf(), msg };
+    let doc: toml::Table = toml::from_str(text).map_err(|source| Error::Parse {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let spec_err = |msg: String| Error::Spec {
+        path: path.to_path_buf(),
+        msg,
+    };
 
     for key in doc.keys() {
         if key != "pipeline" && key != "stages" {
@@ -70,20 +82,32 @@ pub fn parse(text: &str, path: &Path) -> Result<Spec> {
         }
     }
 
-    let mut name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let mut name = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let mut seed = 0u64;
     if let Some(head) = doc.get("pipeline") {
-        let head = head.as_table().ok_or_else(|| spec_err("`pipeline` must be a table".into()))?;
+        let head = head
+            .as_table()
+            .ok_or_else(|| spec_err("`pipeline` must be a table".into()))?;
         for (key, value) in head {
             match key.as_str() {
                 "name" => match value.as_str() {
                     Some(s) if !s.is_empty() => name = s.to_string(),
-                    _ => return Err(spec_err("`pipeline.name` must be a non-empty string".into())),
+                    _ => {
+                        return Err(spec_err(
+                            "`pipeline.name` must be a non-empty string".into(),
+                        ));
+                    }
                 },
                 "seed" => {
-                    seed = value.as_integer().and_then(|i| u64::try_from(i).ok()).ok_or_else(
-                        || spec_err("`pipeline.seed` must be a non-negative integer".into()),
-                    )?;
+                    seed = value
+                        .as_integer()
+                        .and_then(|i| u64::try_from(i).ok())
+                        .ok_or_else(|| {
+                            spec_err("`pipeline.seed` must be a non-negative integer".into())
+                        })?;
                 }
                 other => {
                     return Err(spec_err(format!(
@@ -94,11 +118,15 @@ pub fn parse(text: &str, path: &Path) -> Result<Spec> {
         }
     }
     if name.is_empty() {
-        return Err(spec_err("the pipeline has no name (set `pipeline.name`)".into()));
+        return Err(spec_err(
+            "the pipeline has no name (set `pipeline.name`)".into(),
+        ));
     }
 
     let stages_table = match doc.get("stages") {
-        Some(v) => v.as_table().ok_or_else(|| spec_err("`stages` must be a table".into()))?,
+        Some(v) => v
+            .as_table()
+            .ok_or_else(|| spec_err("`stages` must be a table".into()))?,
         None => return Err(spec_err("no stages (add a `[stages.NAME]` table)".into())),
     };
     if stages_table.is_empty() {
@@ -115,9 +143,18 @@ pub fn parse(text: &str, path: &Path) -> Result<Spec> {
             Some(_) => return Err(Error::stage_spec(path, stage, "`kind` must be a string")),
             None => return Err(Error::stage_spec(path, stage, "no `kind`")),
         };
-        stages.push(StageSpec { name: stage.clone(), kind, config });
+        stages.push(StageSpec {
+            name: stage.clone(),
+            kind,
+            config,
+        });
     }
-    Ok(Spec { name, seed, path: path.to_path_buf(), stages })
+    Ok(Spec {
+        name,
+        seed,
+        path: path.to_path_buf(),
+        stages,
+    })
 }
 
 #[cfg(test)]
@@ -166,11 +203,23 @@ mod tests {
     #[test]
     fn frame_errors_name_the_file_and_the_stage() {
         let cases = [
-            ("[pipeline]\nseeds = 1\n[stages.a]\nkind = \"k\"\n", "unknown key `pipeline.seeds`"),
-            ("[pipeline]\nseed = -1\n[stages.a]\nkind = \"k\"\n", "non-negative"),
-            ("[pipelin]\n[stages.a]\nkind = \"k\"\n", "unknown top-level key `pipelin`"),
+            (
+                "[pipeline]\nseeds = 1\n[stages.a]\nkind = \"k\"\n",
+                "unknown key `pipeline.seeds`",
+            ),
+            (
+                "[pipeline]\nseed = -1\n[stages.a]\nkind = \"k\"\n",
+                "non-negative",
+            ),
+            (
+                "[pipelin]\n[stages.a]\nkind = \"k\"\n",
+                "unknown top-level key `pipelin`",
+            ),
             ("[stages.a]\nepochs = 1\n", "stage `a`: no `kind`"),
-            ("[stages.a]\nkind = 3\n", "stage `a`: `kind` must be a string"),
+            (
+                "[stages.a]\nkind = 3\n",
+                "stage `a`: `kind` must be a string",
+            ),
             ("[pipeline]\nseed = 1\n", "no stages"),
             ("[stages]\na = 1\n", "stage `a`: must be a table"),
             ("[stages.a\n", "demo.toml"),
