@@ -3,7 +3,7 @@
 //! D4RL and Minari HDF5, Parquet), and `ingest`, which turns inputs into one
 //! normalised dataset file.
 
-// pub mod align;
+pub mod align;
 // pub mod d4rl;
 // pub mod ingest;
 // pub mod inspect;
