@@ -91,7 +91,9 @@ fn default_max_gap_ms() -> f64 {
 
 impl Default for Align {
     fn default() -> Self {
-        Align { max_gap_ms: DEFAULT_MAX_GAP_MS }
+        Align {
+            max_gap_ms: DEFAULT_MAX_GAP_MS,
+        }
     }
 }
 
@@ -100,7 +102,10 @@ impl Mapping {
     /// `obs` list are errors naming the file and the key.
     pub fn load(path: &Path) -> Result<Mapping> {
         let text = std::fs::read_to_string(path).map_err(|e| crate::io::Error::io(path, e))?;
-        Mapping::parse(&text).map_err(|msg| Error::Mapping { path: path.to_path_buf(), msg })
+        Mapping::parse(&text).map_err(|msg| Error::Mapping {
+            path: path.to_path_buf(),
+            msg,
+        })
     }
 
     /// Parses and validates mapping text; the error is toml's message (with
@@ -117,7 +122,12 @@ impl Mapping {
             return Err("`obs` is empty: at least one [[obs]] entry is needed".into());
         }
         let mut topics = vec![("clock.topic".to_string(), &self.clock.topic)];
-        topics.extend(self.obs.iter().enumerate().map(|(i, o)| (format!("obs[{i}].topic"), &o.topic)));
+        topics.extend(
+            self.obs
+                .iter()
+                .enumerate()
+                .map(|(i, o)| (format!("obs[{i}].topic"), &o.topic)),
+        );
         topics.push(("action.topic".into(), &self.action.topic));
         topics.push(("reward.topic".into(), &self.reward.topic));
         if let Some(e) = &self.episode {
@@ -128,7 +138,9 @@ impl Mapping {
         }
         let gap = self.align.max_gap_ms;
         if !(gap.is_finite() && gap >= 0.0) {
-            return Err(format!("`align.max_gap_ms` must be a non-negative number of milliseconds, not {gap}"));
+            return Err(format!(
+                "`align.max_gap_ms` must be a non-negative number of milliseconds, not {gap}"
+            ));
         }
         Ok(())
     }
@@ -151,16 +163,28 @@ impl Mapping {
 
 /// Reads the transitions of an MCAP file in the stream layout that `mapping`
 /// describes (format `mcap-stream`).
-pub fn read(path: &Path, mapping: &Mapping, opts: &ReadOptions, progress: &dyn Progress) -> Result<Ingested> {
+pub fn read(
+    path: &Path,
+    mapping: &Mapping,
+    opts: &ReadOptions,
+    progress: &dyn Progress,
+) -> Result<Ingested> {
     // A mapping built in code has not been through `load`.
-    mapping.validate().map_err(|msg| Error::input(path, format!("mapping: {msg}")))?;
+    mapping
+        .validate()
+        .map_err(|msg| Error::input(path, format!("mapping: {msg}")))?;
     let topics = mapping.topics();
     let names: Vec<&str> = topics.iter().map(String::as_str).collect();
     let mut collector = Collector::new(path, mapping, &topics);
     read_topics(path, &names, progress, |d| collector.add(d))?;
     let streams = collector.finish()?;
     let (transitions, dropped) = align(path, streams, opts, mapping.align.max_gap_ms)?;
-    Ok(Ingested { transitions, dropped, format: FORMAT, env: None })
+    Ok(Ingested {
+        transitions,
+        dropped,
+        format: FORMAT,
+        env: None,
+    })
 }
 
 // ---------------------------------------------------------------------------
@@ -171,14 +195,12 @@ pub fn read(path: &Path, mapping: &Mapping, opts: &ReadOptions, progress: &dyn P
 /// collected, sorted by log time once `align` has them.
 #[derive(Debug, Clone)]
 struct Series {
-    topic: String,
     path: String,
     /// Values per message that has the path; known from the first such one.
     dim: Option<usize>,
     /// Index (within the topic) of the first message that has the path.
     first_with: u64,
     time: Vec<u64>,
-    index: Vec<u64>,
     /// Where each message's values start in `values` (in units of `dim`),
     /// or `None` when the message lacks the path.
     slot: Vec<Option<u32>>,
@@ -186,14 +208,12 @@ struct Series {
 }
 
 impl Series {
-    fn new(topic: &str, path: &str) -> Self {
+    fn new(path: &str) -> Self {
         Series {
-            topic: topic.to_string(),
             path: path.to_string(),
             dim: None,
             first_with: 0,
             time: Vec::new(),
-            index: Vec::new(),
             slot: Vec::new(),
             values: Vec::new(),
         }
@@ -209,7 +229,11 @@ impl Series {
             Some(v) => {
                 let start = self.values.len();
                 let n = v.extend_f32(&mut self.values).ok_or_else(|| {
-                    format!("`{}` is a {}, not a number or an array of numbers", self.path, v.kind())
+                    format!(
+                        "`{}` is a {}, not a number or an array of numbers",
+                        self.path,
+                        v.kind()
+                    )
                 })?;
                 let dim = *self.dim.get_or_insert_with(|| {
                     self.first_with = index;
@@ -222,12 +246,15 @@ impl Series {
                         self.path, self.first_with
                     ));
                 }
-                let count = if dim == 0 { 0 } else { start / dim };
-                Some(u32::try_from(count).map_err(|_| "more than 2^32 messages on one topic".to_string())?)
+                // With dim 0 every slot is empty, so any position will do.
+                let count = start.checked_div(dim).unwrap_or(0);
+                Some(
+                    u32::try_from(count)
+                        .map_err(|_| "more than 2^32 messages on one topic".to_string())?,
+                )
             }
         };
         self.time.push(time);
-        self.index.push(index);
         self.slot.push(slot);
         Ok(())
     }
@@ -235,7 +262,6 @@ impl Series {
     fn sort(&mut self) {
         if let Some(p) = sort_order(&self.time) {
             permute(&mut self.time, &p);
-            permute(&mut self.index, &p);
             permute(&mut self.slot, &p);
         }
     }
@@ -251,7 +277,11 @@ impl Series {
         };
         let start = slot as usize * dim;
         out.extend_from_slice(&self.values[start..start + dim]);
-        if (t - self.time[i]) as f64 > max_gap_ns { Aligned::Gap } else { Aligned::Fresh }
+        if (t - self.time[i]) as f64 > max_gap_ns {
+            Aligned::Gap
+        } else {
+            Aligned::Fresh
+        }
     }
 }
 
@@ -365,8 +395,8 @@ impl<'a> Collector<'a> {
             streams: Streams {
                 clock_topic: mapping.clock.topic.clone(),
                 clock: Ticks::default(),
-                obs: mapping.obs.iter().map(|o| Series::new(&o.topic, &o.path)).collect(),
-                action: Series::new(&mapping.action.topic, &mapping.action.path),
+                obs: mapping.obs.iter().map(|o| Series::new(&o.path)).collect(),
+                action: Series::new(&mapping.action.path),
                 reward: Rewards::default(),
                 ends: Vec::new(),
             },
@@ -375,7 +405,12 @@ impl<'a> Collector<'a> {
 
     fn add(&mut self, d: Decoded) -> Result<()> {
         let (topic, path, topics) = (d.topic, self.path, self.topics);
-        let at = |msg: String| Error::input(path, format!("topic {}, message {}: {msg}", topics[topic], d.index));
+        let at = |msg: String| {
+            Error::input(
+                path,
+                format!("topic {}, message {}: {msg}", topics[topic], d.index),
+            )
+        };
         let v = &d.value;
         if self.first_fields[topic].is_none() {
             self.first_fields[topic] = Some(field_paths(v));
@@ -388,17 +423,23 @@ impl<'a> Collector<'a> {
         for &i in &self.obs_of[topic] {
             let s = &mut self.streams.obs[i];
             let value = v.get_path(&self.mapping.obs[i].path);
-            s.push(d.log_time, d.index, value).map_err(|e| at(format!("obs[{i}] {e}")))?;
+            s.push(d.log_time, d.index, value)
+                .map_err(|e| at(format!("obs[{i}] {e}")))?;
         }
         if topic == self.action {
             let value = v.get_path(&self.mapping.action.path);
-            self.streams.action.push(d.log_time, d.index, value).map_err(|e| at(format!("action {e}")))?;
+            self.streams
+                .action
+                .push(d.log_time, d.index, value)
+                .map_err(|e| at(format!("action {e}")))?;
         }
         if topic == self.reward {
             let p = &self.mapping.reward.path;
             let r = match v.get_path(p) {
                 None => return Err(at(format!("reward path `{p}` is not in the message"))),
-                Some(x) => x.as_f64().ok_or_else(|| at(format!("reward `{p}` is a {}, not a number", x.kind())))?,
+                Some(x) => x
+                    .as_f64()
+                    .ok_or_else(|| at(format!("reward `{p}` is a {}, not a number", x.kind())))?,
             };
             self.streams.reward.time.push(d.log_time);
             self.streams.reward.value.push(r as f32);
@@ -411,11 +452,24 @@ impl<'a> Collector<'a> {
                 None => false,
                 Some(p) => match v.get_path(p) {
                     Some(Value::Bool(b)) => *b,
-                    None => return Err(at(format!("the `{}` message has no `{p}` (terminated_path)", spec.end_value))),
-                    Some(x) => return Err(at(format!("terminated `{p}` is a {}, not a bool", x.kind()))),
+                    None => {
+                        return Err(at(format!(
+                            "the `{}` message has no `{p}` (terminated_path)",
+                            spec.end_value
+                        )));
+                    }
+                    Some(x) => {
+                        return Err(at(format!(
+                            "terminated `{p}` is a {}, not a bool",
+                            x.kind()
+                        )));
+                    }
                 },
             };
-            self.streams.ends.push(End { time: d.log_time, terminated });
+            self.streams.ends.push(End {
+                time: d.log_time,
+                terminated,
+            });
         }
         Ok(())
     }
@@ -423,17 +477,36 @@ impl<'a> Collector<'a> {
     /// The extracted streams, once every message is in; an obs or action
     /// path found in no message is an error (most likely a typo).
     fn finish(self) -> Result<Streams> {
-        let fields = self.mapping.obs.iter().enumerate().map(|(i, o)| (format!("obs[{i}]"), o));
-        let fields = fields.chain(std::iter::once(("action".to_string(), &self.mapping.action)));
-        let series = self.streams.obs.iter().chain(std::iter::once(&self.streams.action));
+        let fields = self
+            .mapping
+            .obs
+            .iter()
+            .enumerate()
+            .map(|(i, o)| (format!("obs[{i}]"), o));
+        let fields = fields.chain(std::iter::once((
+            "action".to_string(),
+            &self.mapping.action,
+        )));
+        let series = self
+            .streams
+            .obs
+            .iter()
+            .chain(std::iter::once(&self.streams.action));
         for ((what, field), s) in fields.zip(series) {
             if s.dim.is_some() {
                 continue;
             }
-            let t = self.topics.iter().position(|x| *x == field.topic).unwrap_or(usize::MAX);
+            let t = self
+                .topics
+                .iter()
+                .position(|x| *x == field.topic)
+                .unwrap_or(usize::MAX);
             let n = self.seen.get(t).copied().unwrap_or(0);
             let msg = match self.first_fields.get(t).and_then(Option::as_ref) {
-                None => format!("topic {}: no messages, so {what} path `{}` has no value", field.topic, field.path),
+                None => format!(
+                    "topic {}: no messages, so {what} path `{}` has no value",
+                    field.topic, field.path
+                ),
                 Some(list) => format!(
                     "topic {}: {what} path `{}` has a value in none of its {n} messages (the first message has {})",
                     field.topic,
@@ -452,7 +525,11 @@ fn field_paths(v: &Value) -> Vec<String> {
     fn walk(v: &Value, prefix: &str, out: &mut Vec<String>) {
         if let Value::Struct(fields) = v {
             for (k, x) in fields {
-                let p = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                let p = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
                 match x {
                     Value::Struct(_) => walk(x, &p, out),
                     _ => out.push(p),
@@ -470,7 +547,14 @@ fn describe_fields(list: &[String]) -> String {
     if list.is_empty() {
         return "no fields".into();
     }
-    let mut s = format!("fields {}", list.iter().take(SHOWN).map(|f| format!("`{f}`")).collect::<Vec<_>>().join(", "));
+    let mut s = format!(
+        "fields {}",
+        list.iter()
+            .take(SHOWN)
+            .map(|f| format!("`{f}`"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     if list.len() > SHOWN {
         s.push_str(&format!(", … ({} in all)", list.len()));
     }
@@ -504,12 +588,20 @@ fn segments(ticks: &[u64], ends: &[End]) -> Vec<Segment> {
     for end in ends {
         let stop = ticks.partition_point(|&t| t < end.time);
         if stop > start {
-            out.push(Segment { start, stop, end: Some(*end) });
+            out.push(Segment {
+                start,
+                stop,
+                end: Some(*end),
+            });
             start = stop;
         }
     }
     if start < ticks.len() {
-        out.push(Segment { start, stop: ticks.len(), end: None });
+        out.push(Segment {
+            start,
+            stop: ticks.len(),
+            end: None,
+        });
     }
     out
 }
@@ -517,7 +609,12 @@ fn segments(ticks: &[u64], ends: &[End]) -> Vec<Segment> {
 /// The first failing check names a dropped step; otherwise its reward. The
 /// next observation's age is checked after `no_next_obs`, as a step without
 /// one has no time to check it at (the fixtures' reference does the same).
-fn verdict(now: Aligned, then: Option<Aligned>, action: Aligned, reward: Option<f32>) -> Result<f32, &'static str> {
+fn verdict(
+    now: Aligned,
+    then: Option<Aligned>,
+    action: Aligned,
+    reward: Option<f32>,
+) -> Result<f32, &'static str> {
     use Aligned::{Gap, Missing};
     if now == Missing || then == Some(Missing) {
         return Err(MISSING_OBS);
@@ -539,13 +636,21 @@ fn verdict(now: Aligned, then: Option<Aligned>, action: Aligned, reward: Option<
 
 fn align_obs(obs: &[Series], t: u64, max_gap_ns: f64, out: &mut Vec<f32>) -> Aligned {
     out.clear();
-    obs.iter().map(|s| s.align_at(t, max_gap_ns, out)).max().unwrap_or(Aligned::Fresh)
+    obs.iter()
+        .map(|s| s.align_at(t, max_gap_ns, out))
+        .max()
+        .unwrap_or(Aligned::Fresh)
 }
 
 /// Builds the transitions from the extracted streams (in file order: they
 /// are sorted here, stably, by log time). Rows carry the source episode
 /// ordinal; [`Transitions::normalise`] renumbers them later.
-fn align(path: &Path, mut s: Streams, opts: &ReadOptions, max_gap_ms: f64) -> Result<(Transitions, DropCounts)> {
+fn align(
+    path: &Path,
+    mut s: Streams,
+    opts: &ReadOptions,
+    max_gap_ms: f64,
+) -> Result<(Transitions, DropCounts)> {
     if let Some(p) = sort_order(&s.clock.time) {
         permute(&mut s.clock.time, &p);
         permute(&mut s.clock.index, &p);
@@ -583,15 +688,23 @@ fn align(path: &Path, mut s: Streams, opts: &ReadOptions, max_gap_ms: f64) -> Re
     let (mut obs, mut next_obs, mut action) = (Vec::new(), Vec::new(), Vec::new());
     let ticks = &s.clock.time;
     for (ordinal, seg) in segments(ticks, &s.ends).into_iter().enumerate() {
-        let episode = u32::try_from(ordinal)
-            .map_err(|_| Error::input(path, format!("topic {}: more than 2^32 episodes", s.clock_topic)))?;
+        let episode = u32::try_from(ordinal).map_err(|_| {
+            Error::input(
+                path,
+                format!("topic {}: more than 2^32 episodes", s.clock_topic),
+            )
+        })?;
         for k in seg.start..seg.stop {
             if k % 4096 == 0 && interrupted() {
                 return Err(Error::Interrupted);
             }
             let t = ticks[k];
             let last = k + 1 == seg.stop;
-            let next = if last { seg.end.map(|e| e.time) } else { Some(ticks[k + 1]) };
+            let next = if last {
+                seg.end.map(|e| e.time)
+            } else {
+                Some(ticks[k + 1])
+            };
             let now = align_obs(&s.obs, t, max_gap_ns, &mut obs);
             let then = next.map(|tn| align_obs(&s.obs, tn, max_gap_ns, &mut next_obs));
             action.clear();
@@ -604,8 +717,15 @@ fn align(path: &Path, mut s: Streams, opts: &ReadOptions, max_gap_ms: f64) -> Re
                     continue;
                 }
             };
-            let step = u32::try_from(k - seg.start)
-                .map_err(|_| Error::input(path, format!("topic {}: more than 2^32 steps in one episode", s.clock_topic)))?;
+            let step = u32::try_from(k - seg.start).map_err(|_| {
+                Error::input(
+                    path,
+                    format!(
+                        "topic {}: more than 2^32 steps in one episode",
+                        s.clock_topic
+                    ),
+                )
+            })?;
             let terminated = last && seg.end.is_some_and(|e| e.terminated);
             let row = Row {
                 episode,
@@ -619,7 +739,9 @@ fn align(path: &Path, mut s: Streams, opts: &ReadOptions, max_gap_ms: f64) -> Re
                 timestamp_ns: i64::try_from(t).ok(),
             };
             let index = s.clock.index[k];
-            if check_finite(&row, opts, &mut dropped, path, || format!("topic {}, clock message {index}", s.clock_topic))? {
+            if check_finite(&row, opts, &mut dropped, path, || {
+                format!("topic {}, clock message {index}", s.clock_topic)
+            })? {
                 out.push(&row);
             }
         }
@@ -652,7 +774,11 @@ mod tests {
         ("/r", t, format!(r#"{{"v": {v}}}"#))
     }
     fn end(t: f64, terminated: bool) -> Msg {
-        ("/ep", t, format!(r#"{{"event": "end", "terminated": {terminated}}}"#))
+        (
+            "/ep",
+            t,
+            format!(r#"{{"event": "end", "terminated": {terminated}}}"#),
+        )
     }
 
     /// Clock and action `/cmd`, obs `/s` `x`, reward `/r` `v`, episodes `/ep`.
@@ -706,16 +832,33 @@ max_gap_ms = 50
         let mut c = Collector::new(path, mapping, &topics);
         let mut counts = vec![0; topics.len()];
         for (topic, t, json) in msgs {
-            let i = topics.iter().position(|x| x == topic).expect("a mapped topic");
+            let i = topics
+                .iter()
+                .position(|x| x == topic)
+                .expect("a mapped topic");
             let value = crate::io::json::decode(json.as_bytes()).expect("test JSON");
-            c.add(Decoded { topic: i, log_time: ms(*t), index: counts[i], value })?;
+            c.add(Decoded {
+                topic: i,
+                log_time: ms(*t),
+                index: counts[i],
+                value,
+            })?;
             counts[i] += 1;
         }
         c.finish()
     }
 
-    fn run_with(mapping: &Mapping, msgs: &[Msg], opts: &ReadOptions) -> Result<(Transitions, DropCounts)> {
-        align(Path::new("log.mcap"), collect(mapping, msgs)?, opts, mapping.align.max_gap_ms)
+    fn run_with(
+        mapping: &Mapping,
+        msgs: &[Msg],
+        opts: &ReadOptions,
+    ) -> Result<(Transitions, DropCounts)> {
+        align(
+            Path::new("log.mcap"),
+            collect(mapping, msgs)?,
+            opts,
+            mapping.align.max_gap_ms,
+        )
     }
 
     fn run(mapping: &Mapping, msgs: &[Msg]) -> (Transitions, DropCounts) {
@@ -727,7 +870,11 @@ max_gap_ms = 50
     }
 
     fn episode_steps(t: &Transitions) -> Vec<(u32, u32)> {
-        t.episode.iter().copied().zip(t.step.iter().copied()).collect()
+        t.episode
+            .iter()
+            .copied()
+            .zip(t.step.iter().copied())
+            .collect()
     }
 
     /// Removes the obs messages with log time in `from..to` ms.
@@ -802,12 +949,19 @@ max_gap_ms = 50
     #[test]
     fn episode_end_between_ticks() {
         let mut msgs = steady(6);
-        msgs.push(("/ep", 150.0, r#"{"event": "start", "terminated": 3}"#.into()));
+        msgs.push((
+            "/ep",
+            150.0,
+            r#"{"event": "start", "terminated": 3}"#.into(),
+        ));
         msgs.push(end(270.0, true));
         // After the marker, before tick 3: in no step's window.
         msgs.push(rew(290.0, 55.0));
         let (t, d) = run(&base(), &msgs);
-        assert_eq!(episode_steps(&t), vec![(0, 0), (0, 1), (0, 2), (1, 0), (1, 1)]);
+        assert_eq!(
+            episode_steps(&t),
+            vec![(0, 0), (0, 1), (0, 2), (1, 0), (1, 1)]
+        );
         assert_eq!(t.next_obs, vec![100.0, 200.0, 270.0, 400.0, 500.0]);
         assert_eq!(t.reward, vec![0.0, 1.0, 2.0, 3.0, 4.0]);
         assert_eq!(t.terminated, vec![false, false, true, false, false]);
@@ -830,7 +984,8 @@ max_gap_ms = 50
 
     #[test]
     fn end_marker_without_terminated_path_truncates() {
-        let mapping = Mapping::parse(&BASE.replace("terminated_path = \"terminated\"\n", "")).unwrap();
+        let mapping =
+            Mapping::parse(&BASE.replace("terminated_path = \"terminated\"\n", "")).unwrap();
         assert_eq!(mapping.episode.as_ref().unwrap().terminated_path, None);
         let mut msgs = steady(3);
         // Its `terminated` is not read (and need not be there).
@@ -858,7 +1013,10 @@ max_gap_ms = 50
         msgs.push(end(500.0, false));
         let (t, d) = run(&base(), &msgs);
         // Source episodes are ordinals of the episodes that exist.
-        assert_eq!(episode_steps(&t), vec![(0, 0), (0, 1), (0, 2), (1, 0), (1, 1)]);
+        assert_eq!(
+            episode_steps(&t),
+            vec![(0, 0), (0, 1), (0, 2), (1, 0), (1, 1)]
+        );
         assert_eq!(t.terminated, vec![false, false, true, false, false]);
         assert_eq!(t.truncated, vec![false, false, false, false, true]);
         assert_eq!(d, drops(&[]));
@@ -907,14 +1065,31 @@ max_gap_ms = 50
     fn equal_log_times() {
         // Two obs at one time: the one written last is the latest, even when
         // written before an earlier message.
-        let msgs =
-            vec![obs(100.0, 1.0), obs(50.0, 0.0), obs(100.0, 2.0), tick(105.0, 0.0), rew(150.0, 1.0), tick(160.0, 1.0)];
+        let msgs = vec![
+            obs(100.0, 1.0),
+            obs(50.0, 0.0),
+            obs(100.0, 2.0),
+            obs(150.0, 3.0),
+            tick(105.0, 0.0),
+            rew(150.0, 1.0),
+            tick(160.0, 1.0),
+        ];
         let (t, _) = run(&base(), &msgs);
         assert_eq!(t.obs, vec![2.0]);
         // Two clock messages at one time: no order between the steps.
-        let msgs = vec![tick(105.0, 0.0), tick(5.0, 1.0), tick(105.0, 2.0), obs(0.0, 0.0)];
-        let err = run_with(&base(), &msgs, &ReadOptions::default()).unwrap_err().to_string();
-        assert!(err.contains("log.mcap") && err.contains("topic /cmd: clock messages 0 and 2"), "{err}");
+        let msgs = vec![
+            tick(105.0, 0.0),
+            tick(5.0, 1.0),
+            tick(105.0, 2.0),
+            obs(0.0, 0.0),
+        ];
+        let err = run_with(&base(), &msgs, &ReadOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("log.mcap") && err.contains("topic /cmd: clock messages 0 and 2"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -924,7 +1099,11 @@ max_gap_ms = 50
         assert_eq!(mapping.topics(), vec!["/tick", "/s", "/cmd", "/r", "/ep"]);
         let mut msgs: Vec<Msg> = steady(5).into_iter().filter(|m| m.0 != "/cmd").collect();
         for k in 0..5 {
-            msgs.push(("/tick", 100.0 * k as f64 + 5.0, format!(r#"{{"seq": {k}}}"#)));
+            msgs.push((
+                "/tick",
+                100.0 * k as f64 + 5.0,
+                format!(r#"{{"seq": {k}}}"#),
+            ));
             // From tick 1 on, 3 ms before each tick, except tick 3.
             if k > 0 && k != 3 {
                 msgs.push(tick(100.0 * k as f64 + 2.0, k as f64));
@@ -935,7 +1114,14 @@ max_gap_ms = 50
         // kept: the action is not checked at t_{k+1}.
         assert_eq!(episode_steps(&t), vec![(0, 1), (0, 2)]);
         assert_eq!(t.action, vec![1.0, 2.0]);
-        assert_eq!(d, drops(&[("gap_exceeded", 1), ("missing_action", 1), ("no_next_obs", 1)]));
+        assert_eq!(
+            d,
+            drops(&[
+                ("gap_exceeded", 1),
+                ("missing_action", 1),
+                ("no_next_obs", 1)
+            ])
+        );
     }
 
     #[test]
@@ -957,8 +1143,16 @@ max_gap_ms = 50
         );
         let mapping = Mapping::parse(&toml).unwrap();
         let msgs: Vec<Msg> = vec![
-            ("/js", 0.0, r#"{"name": ["a", "b"], "position": [1, 2.5]}"#.into()),
-            ("/robot", 1.0, r#"{"state": {"q": [3, 4], "v": [0, 0]}}"#.into()),
+            (
+                "/js",
+                0.0,
+                r#"{"name": ["a", "b"], "position": [1, 2.5]}"#.into(),
+            ),
+            (
+                "/robot",
+                1.0,
+                r#"{"state": {"q": [3, 4], "v": [0, 0]}}"#.into(),
+            ),
             ("/imu", 2.0, r#"{"yaw": 0.1}"#.into()),
             tick(5.0, 9.0),
             ("/imu", 20.0, r#"{"yaw": -0.2}"#.into()),
@@ -992,17 +1186,23 @@ max_gap_ms = 50
         use Aligned::{Fresh, Gap, Missing};
         let r = Some(1.5);
         assert_eq!(verdict(Fresh, Some(Fresh), Fresh, r), Ok(1.5));
-        assert_eq!(verdict(Fresh, Some(Missing), Missing, None), Err(MISSING_OBS));
+        assert_eq!(
+            verdict(Fresh, Some(Missing), Missing, None),
+            Err(MISSING_OBS)
+        );
         assert_eq!(verdict(Missing, None, Missing, None), Err(MISSING_OBS));
         assert_eq!(verdict(Gap, Some(Gap), Missing, None), Err(MISSING_ACTION));
         assert_eq!(verdict(Fresh, Some(Fresh), Gap, None), Err(GAP_EXCEEDED));
         assert_eq!(verdict(Gap, None, Fresh, None), Err(GAP_EXCEEDED));
         assert_eq!(verdict(Fresh, None, Fresh, None), Err(NO_NEXT_OBS));
         assert_eq!(verdict(Fresh, Some(Gap), Fresh, None), Err(GAP_EXCEEDED));
-        assert_eq!(verdict(Fresh, Some(Fresh), Fresh, None), Err(MISSING_REWARD));
+        assert_eq!(
+            verdict(Fresh, Some(Fresh), Fresh, None),
+            Err(MISSING_REWARD)
+        );
         // The same order end to end: tick 0 lacks obs and its reward.
         let mut msgs = steady(3);
-        msgs.retain(|m| !(m.0 == "/s" && m.1 == 0.0) && !(m.0 == "/r" && m.1 == 50.0));
+        msgs.retain(|m| !matches!((m.0, m.1), ("/s", 0.0) | ("/r", 50.0)));
         let (_, d) = run(&base(), &msgs);
         assert_eq!(d, drops(&[("missing_obs", 1), ("no_next_obs", 1)]));
     }
@@ -1012,9 +1212,17 @@ max_gap_ms = 50
         let mut msgs = steady(4);
         msgs.retain(|m| !(m.0 == "/cmd" && m.1 == 205.0));
         msgs.push(tick(205.0, 1e39)); // infinite as f32; clock message 3 in file order
-        let err = run_with(&base(), &msgs, &ReadOptions::default()).unwrap_err().to_string();
-        assert!(err.contains("topic /cmd, clock message 3") && err.contains("`action`"), "{err}");
-        let opts = ReadOptions { drop_nonfinite: true, ..Default::default() };
+        let err = run_with(&base(), &msgs, &ReadOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("topic /cmd, clock message 3") && err.contains("`action`"),
+            "{err}"
+        );
+        let opts = ReadOptions {
+            drop_nonfinite: true,
+            ..Default::default()
+        };
         let (t, d) = run_with(&base(), &msgs, &opts).unwrap();
         assert_eq!(episode_steps(&t), vec![(0, 0), (0, 1)]);
         assert_eq!(d, drops(&[("no_next_obs", 1), ("nonfinite", 1)]));
@@ -1030,16 +1238,27 @@ max_gap_ms = 50
     #[test]
     fn obs_or_action_path_in_no_message_lists_the_fields() {
         let mapping = Mapping::parse(&BASE.replace("path = \"x\"", "path = \"state.qq\"")).unwrap();
-        let msgs = vec![("/s", 0.0, r#"{"x": 1, "state": {"q": [1], "v": [2]}}"#.into()), tick(5.0, 0.0)];
+        let msgs = vec![
+            (
+                "/s",
+                0.0,
+                r#"{"x": 1, "state": {"q": [1], "v": [2]}}"#.into(),
+            ),
+            tick(5.0, 0.0),
+        ];
         let err = collect_err(&mapping, &msgs);
         assert!(
-            err.starts_with("log.mcap: topic /s: obs[0] path `state.qq` has a value in none of its 1 messages")
-                && err.contains("fields `x`, `state.q`, `state.v`"),
+            err.starts_with(
+                "log.mcap: topic /s: obs[0] path `state.qq` has a value in none of its 1 messages"
+            ) && err.contains("fields `x`, `state.q`, `state.v`"),
             "{err}"
         );
         let mapping = Mapping::parse(&BASE.replace("path = \"a\"", "path = \"u\"")).unwrap();
         let err = collect_err(&mapping, &steady(2));
-        assert!(err.contains("topic /cmd: action path `u`") && err.contains("fields `a`"), "{err}");
+        assert!(
+            err.contains("topic /cmd: action path `u`") && err.contains("fields `a`"),
+            "{err}"
+        );
         // A topic the file declares but never writes to.
         let msgs: Vec<Msg> = steady(2).into_iter().filter(|m| m.0 != "/s").collect();
         let err = collect_err(&base(), &msgs);
@@ -1053,40 +1272,69 @@ max_gap_ms = 50
         let n = msgs.iter().filter(|m| m.0 == "/s").count() - 1;
         let err = collect_err(&base(), &msgs);
         assert!(
-            err.contains(&format!("topic /s, message {n}: obs[0] `x` has 2 values, but message 0 (the first"))
-                && err.starts_with("log.mcap"),
+            err.contains(&format!(
+                "topic /s, message {n}: obs[0] `x` has 2 values, but message 0 (the first"
+            )) && err.starts_with("log.mcap"),
             "{err}"
         );
         let msgs = vec![("/s", 0.0, r#"{"x": "high"}"#.into())];
         let err = collect_err(&base(), &msgs);
-        assert!(err.contains("topic /s, message 0: obs[0] `x` is a string, not a number"), "{err}");
+        assert!(
+            err.contains("topic /s, message 0: obs[0] `x` is a string, not a number"),
+            "{err}"
+        );
     }
 
     #[test]
     fn reward_must_be_a_number() {
         let msgs = vec![rew(1.0, 0.0), ("/r", 2.0, r#"{"v": [1]}"#.into())];
         let err = collect_err(&base(), &msgs);
-        assert!(err.contains("topic /r, message 1: reward `v` is a array, not a number"), "{err}");
+        assert!(
+            err.contains("topic /r, message 1: reward `v` is a array, not a number"),
+            "{err}"
+        );
         let err = collect_err(&base(), &[("/r", 2.0, r#"{"w": 1}"#.into())]);
-        assert!(err.contains("topic /r, message 0: reward path `v` is not in the message"), "{err}");
+        assert!(
+            err.contains("topic /r, message 0: reward path `v` is not in the message"),
+            "{err}"
+        );
     }
 
     #[test]
     fn end_marker_needs_its_terminated_flag() {
-        let msgs = vec![("/ep", 1.0, r#"{"event": "start"}"#.into()), ("/ep", 2.0, r#"{"event": "end"}"#.into())];
+        let msgs = vec![
+            ("/ep", 1.0, r#"{"event": "start"}"#.into()),
+            ("/ep", 2.0, r#"{"event": "end"}"#.into()),
+        ];
         let err = collect_err(&base(), &msgs);
-        assert!(err.contains("topic /ep, message 1: the `end` message has no `terminated`"), "{err}");
-        let err = collect_err(&base(), &[("/ep", 2.0, r#"{"event": "end", "terminated": 1}"#.into())]);
-        assert!(err.contains("terminated `terminated` is a integer, not a bool"), "{err}");
+        assert!(
+            err.contains("topic /ep, message 1: the `end` message has no `terminated`"),
+            "{err}"
+        );
+        let err = collect_err(
+            &base(),
+            &[("/ep", 2.0, r#"{"event": "end", "terminated": 1}"#.into())],
+        );
+        assert!(
+            err.contains("terminated `terminated` is a integer, not a bool"),
+            "{err}"
+        );
     }
 
     #[test]
     fn end_value_is_configurable() {
-        let toml = BASE.replace("terminated_path = \"terminated\"", "terminated_path = \"terminated\"\nend_value = \"done\"");
+        let toml = BASE.replace(
+            "terminated_path = \"terminated\"",
+            "terminated_path = \"terminated\"\nend_value = \"done\"",
+        );
         let mapping = Mapping::parse(&toml).unwrap();
         let mut msgs = steady(4);
         msgs.push(end(170.0, true)); // "end" is just another event now
-        msgs.push(("/ep", 270.0, r#"{"event": "done", "terminated": true}"#.into()));
+        msgs.push((
+            "/ep",
+            270.0,
+            r#"{"event": "done", "terminated": true}"#.into(),
+        ));
         let (t, _) = run(&mapping, &msgs);
         assert_eq!(episode_steps(&t), vec![(0, 0), (0, 1), (0, 2)]);
         assert_eq!(t.terminated, vec![false, false, true]);
@@ -1100,10 +1348,18 @@ max_gap_ms = 50
              [episode]\ntopic = \"/e\"\npath = \"event\"\n",
         )
         .unwrap();
-        assert_eq!(m.align, Align { max_gap_ms: DEFAULT_MAX_GAP_MS });
+        assert_eq!(
+            m.align,
+            Align {
+                max_gap_ms: DEFAULT_MAX_GAP_MS
+            }
+        );
         assert_eq!(DEFAULT_MAX_GAP_MS, 50.0);
         let ep = m.episode.as_ref().unwrap();
-        assert_eq!((ep.end_value.as_str(), ep.terminated_path.as_deref()), ("end", None));
+        assert_eq!(
+            (ep.end_value.as_str(), ep.terminated_path.as_deref()),
+            ("end", None)
+        );
         assert_eq!(m.topics(), vec!["/c", "/o", "/e"]);
         // An [align] section without the key has the same default.
         let m2 = Mapping::parse(&BASE.replace("max_gap_ms = 50", "")).unwrap();
@@ -1116,10 +1372,15 @@ max_gap_ms = 50
     #[test]
     fn mapping_errors_name_the_key() {
         let err = Mapping::parse(&BASE.replace("max_gap_ms = 50", "max_gap = 50")).unwrap_err();
-        assert!(err.contains("unknown field `max_gap`") && err.contains("line 26"), "{err}");
-        let err = Mapping::parse(&BASE.replace("[reward]\ntopic = \"/r\"\npath = \"v\"\n", "")).unwrap_err();
+        assert!(
+            err.contains("unknown field `max_gap`") && err.contains("line 23, column 1"),
+            "{err}"
+        );
+        let err = Mapping::parse(&BASE.replace("[reward]\ntopic = \"/r\"\npath = \"v\"\n", ""))
+            .unwrap_err();
         assert!(err.contains("missing field `reward`"), "{err}");
-        let err = Mapping::parse(&BASE.replace("[action]\ntopic = \"/cmd\"\n", "[action]\n")).unwrap_err();
+        let err = Mapping::parse(&BASE.replace("[action]\ntopic = \"/cmd\"\n", "[action]\n"))
+            .unwrap_err();
         assert!(err.contains("missing field `topic`"), "{err}");
         let no_obs = BASE.replace("[[obs]]\ntopic = \"/s\"\npath = \"x\"\n", "");
         let err = Mapping::parse(&no_obs).unwrap_err();
@@ -1137,28 +1398,59 @@ max_gap_ms = 50
         let err = Mapping::load(&file).unwrap_err();
         assert!(matches!(err, Error::Mapping { .. }) && err.is_bad_input());
         let err = err.to_string();
-        assert!(err.starts_with(&format!("{}: the mapping file: ", file.display())) && err.contains("`mode`"), "{err}");
+        assert!(
+            err.starts_with(&format!("{}: the mapping file: ", file.display()))
+                && err.contains("`mode`"),
+            "{err}"
+        );
     }
 
     /// Reads a fixture with `read` and compares it, normalised as ingest
     /// does, with the reference implementation's expected JSON.
     fn check_fixture(stem: &str) {
-        let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/datasets/fixtures"));
+        check_against(Path::new(FIXTURES), stem);
+    }
+
+    const FIXTURES: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/datasets/fixtures");
+
+    fn check_against(dir: &Path, stem: &str) {
         let mapping = Mapping::load(&dir.join(format!("{stem}.mapping.toml"))).unwrap();
-        let got = read(&dir.join(format!("{stem}.mcap")), &mapping, &ReadOptions::default(), &NoProgress).unwrap();
+        let got = read(
+            &dir.join(format!("{stem}.mcap")),
+            &mapping,
+            &ReadOptions::default(),
+            &NoProgress,
+        )
+        .unwrap();
         assert_eq!(got.format, "mcap-stream");
         let text = std::fs::read_to_string(dir.join(format!("{stem}.expected.json"))).unwrap();
         let want: serde_json::Value = serde_json::from_str(&text).unwrap();
         let t = got.transitions.normalise();
-        assert_eq!(t.obs_dim as u64, want["obs_dim"].as_u64().unwrap(), "{stem}: obs_dim");
-        assert_eq!(t.act_dim as u64, want["act_dim"].as_u64().unwrap(), "{stem}: act_dim");
-        assert_eq!(t.episode_count(), want["episodes"].as_u64().unwrap(), "{stem}: episodes");
+        assert_eq!(
+            t.obs_dim as u64,
+            want["obs_dim"].as_u64().unwrap(),
+            "{stem}: obs_dim"
+        );
+        assert_eq!(
+            t.act_dim as u64,
+            want["act_dim"].as_u64().unwrap(),
+            "{stem}: act_dim"
+        );
+        assert_eq!(
+            t.episode_count(),
+            want["episodes"].as_u64().unwrap(),
+            "{stem}: episodes"
+        );
         let dropped: DropCounts = serde_json::from_value(want["dropped"].clone()).unwrap();
         assert_eq!(got.dropped, dropped, "{stem}: dropped");
         let rows = want["transitions"].as_array().unwrap();
         assert_eq!(t.len(), rows.len(), "{stem}: transitions");
         let floats = |v: &serde_json::Value| -> Vec<f32> {
-            v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect()
+            v.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap() as f32)
+                .collect()
         };
         for (i, w) in rows.iter().enumerate() {
             let r = t.row(i);
@@ -1173,6 +1465,40 @@ max_gap_ms = 50
             assert_eq!(r.truncated, w["truncated"].as_bool().unwrap(), "{at}");
             assert_eq!(r.timestamp_ns, w["timestamp_ns"].as_i64(), "{at}");
         }
+    }
+
+    #[test]
+    fn file_errors_name_the_file_topic_and_fields() {
+        let dir = Path::new(FIXTURES);
+        let file = dir.join("stream-json.mcap");
+        let good = Mapping::load(&dir.join("stream-json.mapping.toml")).unwrap();
+        let opts = ReadOptions::default();
+        let err_of = |m: &Mapping| read(&file, m, &opts, &NoProgress).unwrap_err();
+
+        let mut m = good.clone();
+        m.reward.topic = "/nope".into();
+        let err = err_of(&m);
+        assert!(err.is_bad_input());
+        let err = err.to_string();
+        assert!(
+            err.starts_with(&file.display().to_string())
+                && err.contains("topic /nope is not in the file"),
+            "{err}"
+        );
+
+        let mut m = good.clone();
+        m.obs[1].path = "state.qq".into();
+        let err = err_of(&m).to_string();
+        assert!(
+            err.starts_with(&file.display().to_string())
+                && err.contains("topic /robot: obs[1] path `state.qq` has a value in none of its")
+                && err.contains("`state.q`"),
+            "{err}"
+        );
+
+        let mut m = good;
+        m.obs.clear();
+        assert!(err_of(&m).to_string().contains("mapping: `obs` is empty"));
     }
 
     #[test]
