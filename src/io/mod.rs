@@ -8,7 +8,7 @@ pub mod json;
 pub mod mcap;
 // pub mod parquet;
 pub mod protobuf;
-// pub mod ros2msg;
+pub mod ros2msg;
 pub mod value;
 
 pub use value::Value;
