@@ -352,7 +352,7 @@ fn min_size(
         };
         total = total.saturating_add(count.saturating_mul(elem_size));
     }
-    // An empty struct still sends its placeholder byte.
+    // An empty struct still sends its one `structure_needs_at_least_one_member` byte.
     let size = if types[id].fields.is_empty() {
         1
     } else {
