@@ -4,11 +4,11 @@
 //! normalised dataset file.
 
 // pub mod align;
-// pub mod d4rl;
+pub mod d4rl;
 // pub mod ingest;
 // pub mod inspect;
 // pub mod mcap_transition;
-// pub mod minari;
+pub mod minari;
 // pub mod parquet;
 pub mod schema;
 

@@ -3,7 +3,7 @@
 //! knows nothing of reinforcement learning; `dataset` gives them meaning.
 
 pub mod cdr;
-// pub mod hdf5;
+pub mod hdf5;
 pub mod json;
 pub mod mcap;
 // pub mod parquet;
