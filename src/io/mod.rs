@@ -6,9 +6,9 @@ pub mod cdr;
 pub mod hdf5;
 pub mod json;
 pub mod mcap;
-// pub mod parquet;
+pub mod parquet;
 pub mod protobuf;
-// pub mod ros2msg;
+pub mod ros2msg;
 pub mod value;
 
 pub use value::Value;
