@@ -24,11 +24,12 @@ const MAX_FIXED_STRING: usize = 4096;
 
 /// Whether the file starts with the HDF5 signature (cheap: reads 8 bytes).
 pub fn has_magic(path: &Path) -> bool {
+    std::fs::File::open(path).is_ok_and(|mut f| starts_with_magic(&mut f))
+}
+
+fn starts_with_magic(f: &mut std::fs::File) -> bool {
     let mut buf = [0u8; 8];
-    std::fs::File::open(path)
-        .and_then(|mut f| f.read_exact(&mut buf))
-        .is_ok()
-        && buf == MAGIC
+    f.read_exact(&mut buf).is_ok() && buf == MAGIC
 }
 
 /// An HDF5 file open for reading.
@@ -53,12 +54,13 @@ impl File {
     pub fn open(path: &Path) -> Result<File> {
         // A missing or unreadable file keeps its I/O error kind, which
         // libhdf5 would blur into "unable to open file".
-        let mut magic = [0u8; 8];
         let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-        if f.read_exact(&mut magic).is_err() || magic != MAGIC {
+        if !starts_with_magic(&mut f) {
             return Err(Error::invalid(path, "not an HDF5 file (bad signature)"));
         }
         drop(f);
+        // hdf5-metno also does this on each thread's first call into
+        // libhdf5; said here so the promise does not rest on that detail.
         hdf5::silence_errors(true);
         let file = hdf5::File::open(path).map_err(|e| {
             Error::invalid(
