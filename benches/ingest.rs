@@ -3,6 +3,7 @@
 //! - lvrep's ingest (the library call `lvrep ingest` makes),
 //! - the Python peer `scripts/bench_ingest.py ingest` (mcap + json + pyarrow),
 //! - the floor: reading the file's bytes and decompressing its chunks.
+//!
 //! Writes `reports/bench/ingest.json`. `LVREP_BENCH_TRANSITIONS` sets the
 //! log size (default 1,000,000); the log is generated once by the Python
 //! writer and kept in `target/bench-data/`.
@@ -46,10 +47,21 @@ fn floor(path: &Path) -> (f64, u64) {
 }
 
 fn python_ingest(log: &Path, out: &Path) -> f64 {
-    let res = Command::new(python()).arg(script()).arg("ingest").arg(log).arg(out).output().expect("run python");
-    assert!(res.status.success(), "python ingest failed: {}", String::from_utf8_lossy(&res.stderr));
+    let res = Command::new(python())
+        .arg(script())
+        .arg("ingest")
+        .arg(log)
+        .arg(out)
+        .output()
+        .expect("run python");
+    assert!(
+        res.status.success(),
+        "python ingest failed: {}",
+        String::from_utf8_lossy(&res.stderr)
+    );
     let line = String::from_utf8_lossy(&res.stdout);
-    let v: serde_json::Value = serde_json::from_str(line.trim().lines().last().unwrap_or("")).expect("python JSON line");
+    let v: serde_json::Value =
+        serde_json::from_str(line.trim().lines().last().unwrap_or("")).expect("python JSON line");
     v["seconds"].as_f64().expect("seconds")
 }
 
@@ -58,7 +70,10 @@ fn best(xs: &[f64]) -> f64 {
 }
 
 fn main() {
-    let n: u64 = std::env::var("LVREP_BENCH_TRANSITIONS").ok().and_then(|s| s.parse().ok()).unwrap_or(1_000_000);
+    let n: u64 = std::env::var("LVREP_BENCH_TRANSITIONS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1_000_000);
     let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/bench-data");
     std::fs::create_dir_all(&data).unwrap();
     let log = data.join(format!("transitions-{n}.mcap"));
@@ -76,7 +91,10 @@ fn main() {
     let file_bytes = std::fs::metadata(&log).unwrap().len();
     let out_rs = data.join("ours.parquet");
     let out_py = data.join("python.parquet");
-    let spec = IngestSpec { inputs: vec![log.clone()], ..Default::default() };
+    let spec = IngestSpec {
+        inputs: vec![log.clone()],
+        ..Default::default()
+    };
     let repeats = 3;
     let (mut ours, mut floors, mut py) = (vec![], vec![], vec![]);
     let mut uncompressed = 0;
@@ -92,7 +110,12 @@ fn main() {
         if r < 2 {
             py.push(python_ingest(&log, &out_py));
         }
-        eprintln!("repeat {r}: ours {:.3}s floor {:.3}s python {:?}", ours[r], floors[r], py.last());
+        eprintln!(
+            "repeat {r}: ours {:.3}s floor {:.3}s python {:?}",
+            ours[r],
+            floors[r],
+            py.last()
+        );
     }
     let (o, f, p) = (best(&ours), best(&floors), best(&py));
     let result = serde_json::json!({
@@ -112,6 +135,10 @@ fn main() {
     });
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("reports/bench");
     std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(dir.join("ingest.json"), serde_json::to_string_pretty(&result).unwrap() + "\n").unwrap();
+    std::fs::write(
+        dir.join("ingest.json"),
+        serde_json::to_string_pretty(&result).unwrap() + "\n",
+    )
+    .unwrap();
     println!("{}", serde_json::to_string_pretty(&result).unwrap());
 }

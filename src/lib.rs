@@ -3,10 +3,12 @@
 //! `main.rs` is a thin CLI over this library; see DESIGN.md for the map.
 
 pub mod cache;
+pub mod cli;
 pub mod dataset;
 pub mod io;
 pub mod pipeline;
 pub mod progress;
+pub mod report;
 pub mod stages;
 
 /// The lvrep version recorded in datasets and cache keys.

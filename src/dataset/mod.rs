@@ -5,11 +5,11 @@
 
 pub mod align;
 pub mod d4rl;
-// pub mod ingest;
-// pub mod inspect;
-// pub mod mcap_transition;
+pub mod ingest;
+pub mod inspect;
+pub mod mcap_transition;
 pub mod minari;
-// pub mod parquet;
+pub mod parquet;
 pub mod schema;
 
 pub use schema::{DatasetMeta, DropCounts, Row, Transitions};
@@ -34,7 +34,10 @@ pub enum Error {
 
 impl Error {
     pub fn input(path: impl Into<PathBuf>, msg: impl Into<String>) -> Self {
-        Error::Input { path: path.into(), msg: msg.into() }
+        Error::Input {
+            path: path.into(),
+            msg: msg.into(),
+        }
     }
 
     pub fn is_bad_input(&self) -> bool {
@@ -87,7 +90,10 @@ pub fn check_finite(
         }
         Some(field) => Err(Error::input(
             path,
-            format!("{}: non-finite value in `{field}` (use --drop-nonfinite to drop such steps)", place()),
+            format!(
+                "{}: non-finite value in `{field}` (use --drop-nonfinite to drop such steps)",
+                place()
+            ),
         )),
     }
 }

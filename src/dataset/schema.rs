@@ -121,7 +121,11 @@ pub struct Transitions {
 
 impl Transitions {
     pub fn new(obs_dim: usize, act_dim: usize) -> Self {
-        Transitions { obs_dim, act_dim, ..Default::default() }
+        Transitions {
+            obs_dim,
+            act_dim,
+            ..Default::default()
+        }
     }
 
     pub fn with_capacity(obs_dim: usize, act_dim: usize, n: usize) -> Self {
@@ -187,7 +191,8 @@ impl Transitions {
     /// to its episode numbers.
     pub fn append(&mut self, other: &Transitions, episode_offset: u32) {
         assert_eq!((self.obs_dim, self.act_dim), (other.obs_dim, other.act_dim));
-        self.episode.extend(other.episode.iter().map(|e| e + episode_offset));
+        self.episode
+            .extend(other.episode.iter().map(|e| e + episode_offset));
         self.step.extend_from_slice(&other.step);
         self.obs.extend_from_slice(&other.obs);
         self.action.extend_from_slice(&other.action);
@@ -246,11 +251,20 @@ impl Transitions {
     }
 
     /// The Arrow record batch of rows `start..end`.
-    pub fn to_record_batch(&self, start: usize, end: usize) -> Result<RecordBatch, arrow::error::ArrowError> {
+    pub fn to_record_batch(
+        &self,
+        start: usize,
+        end: usize,
+    ) -> Result<RecordBatch, arrow::error::ArrowError> {
         let schema: SchemaRef = Arc::new(arrow_schema(self.obs_dim, self.act_dim));
         let vec_col = |v: &[f32], dim: usize| -> Result<ArrayRef, arrow::error::ArrowError> {
             let values = Float32Array::from(v[start * dim..end * dim].to_vec());
-            Ok(Arc::new(FixedSizeListArray::try_new(item_field(), dim as i32, Arc::new(values), None)?))
+            Ok(Arc::new(FixedSizeListArray::try_new(
+                item_field(),
+                dim as i32,
+                Arc::new(values),
+                None,
+            )?))
         };
         let columns: Vec<ArrayRef> = vec![
             Arc::new(UInt32Array::from(self.episode[start..end].to_vec())),
@@ -281,31 +295,54 @@ impl Transitions {
                 "schema does not match the lvrep transition schema (obs_dim {}, act_dim {}): {:?}",
                 self.obs_dim,
                 self.act_dim,
-                batch.schema().fields().iter().map(|f| format!("{}: {}", f.name(), f.data_type())).collect::<Vec<_>>()
+                batch
+                    .schema()
+                    .fields()
+                    .iter()
+                    .map(|f| format!("{}: {}", f.name(), f.data_type()))
+                    .collect::<Vec<_>>()
             ));
         }
-        fn col<'a, T: 'static>(b: &'a RecordBatch, i: usize) -> &'a T {
-            b.column(i).as_any().downcast_ref::<T>().expect("type checked against the schema")
+        fn col<T: 'static>(b: &RecordBatch, i: usize) -> &T {
+            b.column(i)
+                .as_any()
+                .downcast_ref::<T>()
+                .expect("type checked against the schema")
         }
         fn floats(b: &RecordBatch, i: usize, out: &mut Vec<f32>) -> Result<(), String> {
             let list = col::<FixedSizeListArray>(b, i);
             if list.null_count() > 0 {
                 return Err(format!("column {} has nulls", b.schema().field(i).name()));
             }
-            let values = list.values().as_any().downcast_ref::<Float32Array>().expect("checked");
+            let values = list
+                .values()
+                .as_any()
+                .downcast_ref::<Float32Array>()
+                .expect("checked");
             let dim = list.value_length() as usize;
             let off = list.offset() * dim;
             out.extend_from_slice(&values.values()[off..off + list.len() * dim]);
             Ok(())
         }
-        self.episode.extend(col::<UInt32Array>(batch, 0).values().iter());
-        self.step.extend(col::<UInt32Array>(batch, 1).values().iter());
+        self.episode
+            .extend(col::<UInt32Array>(batch, 0).values().iter());
+        self.step
+            .extend(col::<UInt32Array>(batch, 1).values().iter());
         floats(batch, 2, &mut self.obs)?;
         floats(batch, 3, &mut self.action)?;
-        self.reward.extend(col::<Float32Array>(batch, 4).values().iter());
+        self.reward
+            .extend(col::<Float32Array>(batch, 4).values().iter());
         floats(batch, 5, &mut self.next_obs)?;
-        self.terminated.extend(col::<BooleanArray>(batch, 6).iter().map(|b| b.unwrap_or(false)));
-        self.truncated.extend(col::<BooleanArray>(batch, 7).iter().map(|b| b.unwrap_or(false)));
+        self.terminated.extend(
+            col::<BooleanArray>(batch, 6)
+                .iter()
+                .map(|b| b.unwrap_or(false)),
+        );
+        self.truncated.extend(
+            col::<BooleanArray>(batch, 7)
+                .iter()
+                .map(|b| b.unwrap_or(false)),
+        );
         self.timestamp_ns.extend(col::<Int64Array>(batch, 8).iter());
         Ok(())
     }
@@ -339,7 +376,12 @@ mod tests {
 
     #[test]
     fn normalise_sorts_renumbers_and_flags_episode_ends() {
-        let t = build(&[row(9, 1, 3.0, true), row(4, 2, 2.0, false), row(4, 0, 1.0, false), row(9, 0, 4.0, false)]);
+        let t = build(&[
+            row(9, 1, 3.0, true),
+            row(4, 2, 2.0, false),
+            row(4, 0, 1.0, false),
+            row(9, 0, 4.0, false),
+        ]);
         let n = t.normalise();
         assert_eq!(n.episode, vec![0, 0, 1, 1]);
         assert_eq!(n.step, vec![0, 2, 0, 1]);

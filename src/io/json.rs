@@ -11,7 +11,9 @@ use super::Value;
 /// Decodes one JSON document.
 pub fn decode(data: &[u8]) -> Result<Value, String> {
     let mut de = serde_json::Deserializer::from_slice(data);
-    let v = ValueSeed.deserialize(&mut de).map_err(|e| format!("invalid JSON: {e}"))?;
+    let v = ValueSeed
+        .deserialize(&mut de)
+        .map_err(|e| format!("invalid JSON: {e}"))?;
     de.end().map_err(|e| format!("invalid JSON: {e}"))?;
     Ok(v)
 }
@@ -88,11 +90,19 @@ mod tests {
 
     #[test]
     fn decodes_nested_documents() {
-        let v = decode(br#"{"a": [1, 2.5, -3], "b": {"c": true, "d": "x"}, "e": [1, "y"], "f": []}"#).unwrap();
+        let v =
+            decode(br#"{"a": [1, 2.5, -3], "b": {"c": true, "d": "x"}, "e": [1, "y"], "f": []}"#)
+                .unwrap();
         assert_eq!(v.get_path("a"), Some(&Value::Floats(vec![1.0, 2.5, -3.0])));
         assert_eq!(v.get_path("b.c"), Some(&Value::Bool(true)));
         assert_eq!(v.get_path("b.d").and_then(Value::as_str), Some("x"));
-        assert_eq!(v.get_path("e"), Some(&Value::List(vec![Value::Float(1.0), Value::String("y".into())])));
+        assert_eq!(
+            v.get_path("e"),
+            Some(&Value::List(vec![
+                Value::Float(1.0),
+                Value::String("y".into())
+            ]))
+        );
         assert_eq!(v.get_path("f"), Some(&Value::Floats(vec![])));
     }
 

@@ -22,7 +22,10 @@ pub const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 pub fn sniff(path: &Path) -> bool {
     use std::io::Read;
     let mut buf = [0u8; 8];
-    std::fs::File::open(path).and_then(|mut f| f.read_exact(&mut buf)).is_ok() && buf == MAGIC
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_exact(&mut buf))
+        .is_ok()
+        && buf == MAGIC
 }
 
 /// A decoded message of one of the requested topics.
@@ -50,24 +53,35 @@ impl Decoder {
         match ch.message_encoding.as_str() {
             "json" => match schema.map(|s| s.encoding.as_str()) {
                 None | Some("") | Some("jsonschema") => Ok(Decoder::Json),
-                Some(other) => Err(format!("json messages with a `{other}` schema are not supported")),
+                Some(other) => Err(format!(
+                    "json messages with a `{other}` schema are not supported"
+                )),
             },
             "protobuf" => {
                 let s = schema.ok_or("protobuf messages without a schema cannot be decoded")?;
                 if s.encoding != "protobuf" {
-                    return Err(format!("protobuf messages need a `protobuf` schema, not `{}`", s.encoding));
+                    return Err(format!(
+                        "protobuf messages need a `protobuf` schema, not `{}`",
+                        s.encoding
+                    ));
                 }
                 Ok(Decoder::Protobuf(ProtoDecoder::new(&s.name, &s.data)?))
             }
             "cdr" => {
                 let s = schema.ok_or("cdr messages without a schema cannot be decoded")?;
                 if s.encoding != "ros2msg" {
-                    return Err(format!("cdr messages need a `ros2msg` schema, not `{}`", s.encoding));
+                    return Err(format!(
+                        "cdr messages need a `ros2msg` schema, not `{}`",
+                        s.encoding
+                    ));
                 }
-                let text = std::str::from_utf8(&s.data).map_err(|_| "the ros2msg schema is not UTF-8".to_string())?;
+                let text = std::str::from_utf8(&s.data)
+                    .map_err(|_| "the ros2msg schema is not UTF-8".to_string())?;
                 Ok(Decoder::Ros2(Ros2Decoder::new(&s.name, text)?))
             }
-            other => Err(format!("message encoding `{other}` is not supported (json, protobuf, cdr)")),
+            other => Err(format!(
+                "message encoding `{other}` is not supported (json, protobuf, cdr)"
+            )),
         }
     }
 
@@ -125,29 +139,37 @@ pub fn read_topics<E: From<Error>>(
     let mut counts = vec![0u64; topics.len()];
     let mut pending: Vec<Pending> = Vec::with_capacity(BATCH);
     let mut read = 0u64;
+    let mut reported = 0u64;
     loop {
         let next = stream.next();
         let done = next.is_none();
         if let Some(msg) = next {
             let msg = msg.map_err(|e| {
-                Error::invalid(path, format!("corrupt or truncated MCAP after {read} messages: {e}"))
+                Error::invalid(
+                    path,
+                    format!("corrupt or truncated MCAP after {read} messages: {e}"),
+                )
             })?;
             read += 1;
             let id = msg.header.channel_id;
-            if !channels.contains_key(&id) {
-                let ch = stream
-                    .get_channel(id)
-                    .ok_or_else(|| Error::invalid(path, format!("message {read} refers to unknown channel {id}")))?;
+            if let std::collections::hash_map::Entry::Vacant(slot) = channels.entry(id) {
+                let ch = stream.get_channel(id).ok_or_else(|| {
+                    Error::invalid(
+                        path,
+                        format!("message {read} refers to unknown channel {id}"),
+                    )
+                })?;
                 seen_topics.push(ch.topic.clone());
                 let entry = match topics.iter().position(|t| *t == ch.topic) {
                     Some(t) => {
-                        let dec = Decoder::for_channel(&ch)
-                            .map_err(|e| Error::invalid(path, format!("topic {}: {e}", ch.topic)))?;
+                        let dec = Decoder::for_channel(&ch).map_err(|e| {
+                            Error::invalid(path, format!("topic {}: {e}", ch.topic))
+                        })?;
                         Some((t, Arc::new(dec)))
                     }
                     None => None,
                 };
-                channels.insert(id, entry);
+                slot.insert(entry);
             }
             if let Some(Some((t, dec))) = channels.get(&id) {
                 pending.push(Pending {
@@ -168,12 +190,21 @@ pub fn read_topics<E: From<Error>>(
                 .par_drain(..)
                 .map(|p| {
                     let value = p.decoder.decode(&p.data).map_err(|e| {
-                        Error::invalid(path, format!("topic {}, message {}: {e}", topics[p.topic], p.index))
+                        Error::invalid(
+                            path,
+                            format!("topic {}, message {}: {e}", topics[p.topic], p.index),
+                        )
                     })?;
-                    Ok(Decoded { topic: p.topic, log_time: p.log_time, index: p.index, value })
+                    Ok(Decoded {
+                        topic: p.topic,
+                        log_time: p.log_time,
+                        index: p.index,
+                        value,
+                    })
                 })
                 .collect();
-            task.inc(decoded.len() as u64);
+            task.inc(read - reported);
+            reported = read;
             for d in decoded {
                 sink(d?)?;
             }
@@ -189,7 +220,10 @@ pub fn read_topics<E: From<Error>>(
             seen_topics.dedup();
             return Err(Error::invalid(
                 path,
-                format!("topic {topic} is not in the file (topics: {})", seen_topics.join(", ")),
+                format!(
+                    "topic {topic} is not in the file (topics: {})",
+                    seen_topics.join(", ")
+                ),
             )
             .into());
         }

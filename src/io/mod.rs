@@ -48,11 +48,17 @@ pub enum Error {
 
 impl Error {
     pub fn io(path: &Path, source: std::io::Error) -> Self {
-        Error::Io { path: path.to_path_buf(), source }
+        Error::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 
     pub fn invalid(path: &Path, msg: impl Into<String>) -> Self {
-        Error::Invalid { path: path.to_path_buf(), msg: msg.into() }
+        Error::Invalid {
+            path: path.to_path_buf(),
+            msg: msg.into(),
+        }
     }
 
     /// True when the error is the input's fault rather than ours or the

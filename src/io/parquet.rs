@@ -27,7 +27,10 @@ pub const ROW_GROUP_ROWS: usize = 128 * 1024;
 pub fn sniff(path: &Path) -> bool {
     use std::io::Read;
     let mut buf = [0u8; 4];
-    File::open(path).and_then(|mut f| f.read_exact(&mut buf)).is_ok() && buf == MAGIC
+    File::open(path)
+        .and_then(|mut f| f.read_exact(&mut buf))
+        .is_ok()
+        && buf == MAGIC
 }
 
 /// Writes `batches` to `path` with zstd compression and the given key-value
@@ -51,16 +54,24 @@ pub fn write<E: From<Error>>(
         .tempfile_in(dir)
         .map_err(|e| Error::io(dir, e))?;
     let props = WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).map_err(|e| Error::Parquet {
-            path: path.to_path_buf(),
-            source: e,
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).map_err(|e| {
+            Error::Parquet {
+                path: path.to_path_buf(),
+                source: e,
+            }
         })?))
         .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
         .set_key_value_metadata(Some(
-            metadata.iter().map(|(k, v)| KeyValue::new(k.to_string(), v.clone())).collect(),
+            metadata
+                .iter()
+                .map(|(k, v)| KeyValue::new(k.to_string(), v.clone()))
+                .collect(),
         ))
         .build();
-    let pq = |source| Error::Parquet { path: path.to_path_buf(), source };
+    let pq = |source| Error::Parquet {
+        path: path.to_path_buf(),
+        source,
+    };
     let file = tmp.reopen().map_err(|e| Error::io(tmp.path(), e))?;
     let mut writer = ArrowWriter::try_new(file, schema, Some(props)).map_err(pq)?;
     for batch in batches {
@@ -88,7 +99,11 @@ pub fn read_metadata(path: &Path) -> Result<(SchemaRef, HashMap<String, String>,
     let md = builder.metadata().file_metadata();
     let kv = md
         .key_value_metadata()
-        .map(|kvs| kvs.iter().filter_map(|kv| Some((kv.key.clone(), kv.value.clone()?))).collect())
+        .map(|kvs| {
+            kvs.iter()
+                .filter_map(|kv| Some((kv.key.clone(), kv.value.clone()?)))
+                .collect()
+        })
         .unwrap_or_default();
     Ok((builder.schema().clone(), kv, md.num_rows() as usize))
 }
@@ -103,5 +118,10 @@ pub fn read(path: &Path) -> Result<ParquetFile> {
     let batches = reader
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| Error::invalid(path, format!("corrupt Parquet data: {e}")))?;
-    Ok(ParquetFile { schema, metadata, batches, rows })
+    Ok(ParquetFile {
+        schema,
+        metadata,
+        batches,
+        rows,
+    })
 }

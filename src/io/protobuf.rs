@@ -27,8 +27,12 @@ impl ProtoDecoder {
     }
 
     pub fn decode(&self, data: &[u8]) -> Result<Value, String> {
-        let msg = DynamicMessage::decode(self.descriptor.clone(), data)
-            .map_err(|e| format!("protobuf message does not decode as `{}`: {e}", self.descriptor.full_name()))?;
+        let msg = DynamicMessage::decode(self.descriptor.clone(), data).map_err(|e| {
+            format!(
+                "protobuf message does not decode as `{}`: {e}",
+                self.descriptor.full_name()
+            )
+        })?;
         Ok(message_to_value(&msg))
     }
 }

@@ -54,7 +54,9 @@ impl Value {
         match *self {
             Value::Int(i) => u64::try_from(i).ok(),
             Value::UInt(u) => Some(u),
-            Value::Float(f) if f >= 0.0 && f.fract() == 0.0 && f <= u64::MAX as f64 => Some(f as u64),
+            Value::Float(f) if f >= 0.0 && f.fract() == 0.0 && f <= u64::MAX as f64 => {
+                Some(f as u64)
+            }
             _ => None,
         }
     }
@@ -132,9 +134,15 @@ mod tests {
 
     fn msg() -> Value {
         Value::Struct(vec![
-            ("header".into(), Value::Struct(vec![("seq".into(), Value::UInt(3))])),
+            (
+                "header".into(),
+                Value::Struct(vec![("seq".into(), Value::UInt(3))]),
+            ),
             ("position".into(), Value::Floats(vec![1.0, 2.0])),
-            ("pts".into(), Value::List(vec![Value::Struct(vec![("x".into(), Value::Float(0.5))])])),
+            (
+                "pts".into(),
+                Value::List(vec![Value::Struct(vec![("x".into(), Value::Float(0.5))])]),
+            ),
         ])
     }
 
@@ -145,7 +153,10 @@ mod tests {
         assert_eq!(m.get_path("pts.0.x").and_then(Value::as_f64), Some(0.5));
         assert_eq!(m.get_path("pts.1.x"), None);
         assert_eq!(m.get_path("nope"), None);
-        assert_eq!(m.get_path("position").and_then(Value::to_f64_vec), Some(vec![1.0, 2.0]));
+        assert_eq!(
+            m.get_path("position").and_then(Value::to_f64_vec),
+            Some(vec![1.0, 2.0])
+        );
     }
 
     #[test]

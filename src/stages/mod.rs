@@ -64,3 +64,33 @@ pub trait Stage: Send + Sync {
     /// which is also stored as `summary.json` in the output.
     fn run(&self, ctx: &Context<'_>) -> Result<serde_json::Value, Error>;
 }
+
+pub mod ingest;
+
+/// Builds a stage of the given kind from its pipeline table: the factory
+/// `lvrep run` hands to the pipeline runner.
+pub fn build(
+    kind: &str,
+    name: &str,
+    table: &toml::Table,
+    env: &crate::pipeline::StageEnv,
+) -> Result<Box<dyn Stage>, Error> {
+    match kind {
+        "ingest" => Ok(Box::new(ingest::IngestStage::from_toml(
+            name, table, &env.root,
+        )?)),
+        other => Err(Error::Config {
+            stage: name.to_string(),
+            msg: format!("unknown stage kind `{other}` (ingest)"),
+        }),
+    }
+}
+
+/// Writes a value as pretty JSON into a stage output.
+pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), Error> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| Error::Config {
+        stage: path.display().to_string(),
+        msg: format!("cannot encode JSON: {e}"),
+    })?;
+    std::fs::write(path, text).map_err(|e| Error::Io(crate::io::Error::io(path, e)))
+}

@@ -1,0 +1,40 @@
+# The two commands a newcomer types: `make demo` (the main job) and
+# `make test` (everything CI checks). Both install what they need.
+
+CARGO ?= cargo
+VENV := .venv
+export LVREP_PYTHON := $(abspath $(VENV))/bin/python
+
+.PHONY: demo test setup setup-system setup-python build lint bench-ingest clean-cache
+
+setup-system:
+	bash scripts/setup-system.sh
+
+setup-python:
+	bash scripts/setup-python.sh
+
+setup: setup-system setup-python
+
+# The dev profile compiles dependencies optimised (Cargo.toml), so the demo
+# and the tests share one build.
+build: setup-system
+	$(CARGO) build --locked
+
+## The main job: the example pipeline on a log shipped in datasets/, ending in a report.
+demo: build
+	target/debug/lvrep run pipelines/ingest-example.toml
+
+lint: setup-system
+	$(CARGO) fmt --check
+	$(CARGO) clippy --locked --all-targets -- -D warnings
+
+## Everything CI runs: formatting, lints, unit and integration tests (with the Python peers).
+test: setup lint
+	$(CARGO) test --locked
+
+## Throughput of MCAP -> Parquet against the Python mcap + pyarrow script; writes reports/bench/ingest.json.
+bench-ingest: setup
+	bash scripts/bench-ingest.sh
+
+clean-cache:
+	rm -rf .lvrep/cache

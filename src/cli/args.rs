@@ -1,0 +1,100 @@
+//! The command line as clap sees it: flags close to what the user types.
+//! Resolution into library specs happens in the command modules.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "lvrep",
+    version,
+    about = "Offline RL with latent variable representations (LV-Rep), as cached batch stages"
+)]
+pub struct Cli {
+    #[command(flatten)]
+    pub global: Global,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Flags every command takes.
+#[derive(Debug, Clone, Args)]
+pub struct Global {
+    /// Print only results and errors (no progress, no notes).
+    #[arg(short, long, global = true)]
+    pub quiet: bool,
+    /// More log output on stderr (-v debug, -vv trace); RUST_LOG overrides.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    pub verbose: u8,
+    /// Results as JSON Lines on stdout, each object with a "type" field.
+    #[arg(long, global = true)]
+    pub json: bool,
+    /// Where stage outputs are cached.
+    #[arg(
+        long,
+        global = true,
+        env = "LVREP_CACHE_DIR",
+        default_value = ".lvrep/cache"
+    )]
+    pub cache_dir: PathBuf,
+    /// Never draw progress bars (they are also hidden when stderr is not a terminal).
+    #[arg(long, global = true)]
+    pub no_progress: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Turn logs (MCAP, D4RL or Minari HDF5, lvrep Parquet) into a transition dataset (Parquet).
+    Ingest(IngestArgs),
+    /// Show a dataset's schema, metadata, counts and statistics.
+    Inspect(InspectArgs),
+    /// Run the stages a pipeline file names, reusing cached outputs.
+    Run(RunArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct IngestArgs {
+    /// Input files (several are concatenated, episodes renumbered); glob patterns are expanded.
+    #[arg(required = true)]
+    pub inputs: Vec<String>,
+    /// The dataset file to write.
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Input format: auto, mcap, d4rl, minari, parquet.
+    #[arg(long, default_value = "auto")]
+    pub format: String,
+    /// Stream-layout mapping (TOML) for MCAP logs with separate topics.
+    #[arg(long)]
+    pub mapping: Option<PathBuf>,
+    /// The MCAP transition topic.
+    #[arg(long)]
+    pub topic: Option<String>,
+    /// Drop steps with NaN or infinite values (counted) instead of failing.
+    #[arg(long)]
+    pub drop_nonfinite: bool,
+    /// The environment id to record (e.g. Hopper-v5), overriding what the sources name.
+    #[arg(long)]
+    pub env: Option<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct InspectArgs {
+    /// A dataset file written by `lvrep ingest`.
+    pub dataset: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// The pipeline file (pipelines/NAME.toml).
+    pub pipeline: PathBuf,
+    /// Say why each stage that runs is dirty.
+    #[arg(long)]
+    pub explain: bool,
+    /// Rerun this stage even if cached (repeatable).
+    #[arg(long, value_name = "STAGE")]
+    pub force: Vec<String>,
+    /// Where the report goes (default: reports/<pipeline name>).
+    #[arg(long)]
+    pub report_dir: Option<PathBuf>,
+}

@@ -1,0 +1,147 @@
+//! Reports: what a pipeline run concludes, as Markdown (`report.md`) beside
+//! machine-readable `metrics.json`, in `reports/<pipeline>/`.
+
+use std::path::{Path, PathBuf};
+
+use serde_json::Value as Json;
+
+use crate::pipeline::StageOutcome;
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+fn write_atomic(path: &Path, text: &str) -> Result<(), Error> {
+    let io = |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let tmp = tempfile::NamedTempFile::new_in(dir).map_err(io)?;
+    std::fs::write(tmp.path(), text).map_err(io)?;
+    tmp.persist(path).map_err(|e| io(e.error))?;
+    Ok(())
+}
+
+fn num(v: &Json, path: &[&str]) -> Option<f64> {
+    path.iter().try_fold(v, |v, k| v.get(k))?.as_f64()
+}
+
+fn ingest_section(s: &Json) -> String {
+    let mut md = String::new();
+    let get = |k: &str| s.get(k).cloned().unwrap_or(Json::Null);
+    md += &format!(
+        "{} transitions in {} episodes; obs dim {}, action dim {}; env {}.\n\n",
+        get("transitions"),
+        get("episodes"),
+        get("obs_dim"),
+        get("act_dim"),
+        s.get("env").and_then(Json::as_str).unwrap_or("not named")
+    );
+    if let Some(d) = s.get("dropped").and_then(Json::as_object) {
+        if d.is_empty() {
+            md += "No step was dropped.\n\n";
+        } else {
+            md += "Dropped steps (never filled with made-up values):\n\n| reason | steps |\n|---|---|\n";
+            for (k, v) in d {
+                md += &format!("| {k} | {v} |\n");
+            }
+            md += "\n";
+        }
+    }
+    if let Some(i) = s.get("inspection") {
+        md += "| quantity | mean | std | min | max |\n|---|---|---|---|---|\n";
+        for (label, key) in [
+            ("episode return", "episode_return"),
+            ("episode length", "episode_length"),
+            ("reward", "reward"),
+        ] {
+            let f = |stat: &str| num(i, &[key, stat]).map_or("-".into(), |x| format!("{x:.4}"));
+            md += &format!(
+                "| {label} | {} | {} | {} | {} |\n",
+                f("mean"),
+                f("std"),
+                f("min"),
+                f("max")
+            );
+        }
+        for (col, label) in [("obs", "obs"), ("action", "action")] {
+            if let Some(dims) = i.get(col).and_then(Json::as_array) {
+                for (k, d) in dims.iter().enumerate() {
+                    let f = |stat: &str| num(d, &[stat]).map_or("-".into(), |x| format!("{x:.4}"));
+                    md += &format!(
+                        "| {label}[{k}] | {} | {} | {} | {} |\n",
+                        f("mean"),
+                        f("std"),
+                        f("min"),
+                        f("max")
+                    );
+                }
+            }
+        }
+        md += "\n";
+    }
+    md
+}
+
+/// Writes `report.md` and `metrics.json` for a pipeline run into `dir`;
+/// returns the Markdown file's path.
+pub fn write_pipeline_report(
+    dir: &Path,
+    pipeline: &str,
+    outcomes: &[StageOutcome],
+) -> Result<PathBuf, Error> {
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let mut md = format!(
+        "# Pipeline `{pipeline}`\n\n| stage | kind | cache key | status |\n|---|---|---|---|\n"
+    );
+    for o in outcomes {
+        let status = if o.reused {
+            "reused".to_string()
+        } else {
+            format!("ran in {:.1} s", o.seconds)
+        };
+        md += &format!(
+            "| {} | {} | `{}` | {} |\n",
+            o.name,
+            o.kind,
+            &o.key[..12.min(o.key.len())],
+            status
+        );
+    }
+    md += "\n";
+    for o in outcomes {
+        md += &format!("## {} ({})\n\n", o.name, o.kind);
+        md += &match o.kind.as_str() {
+            "ingest" => ingest_section(&o.summary),
+            _ => format!(
+                "```json\n{}\n```\n\n",
+                serde_json::to_string_pretty(&o.summary).unwrap_or_default()
+            ),
+        };
+        md += &format!("Output: `{}`\n\n", o.dir.display());
+    }
+    let metrics = serde_json::json!({
+        "pipeline": pipeline,
+        "lvrep_version": crate::VERSION,
+        "stages": outcomes.iter().map(|o| serde_json::json!({
+            "name": o.name, "kind": o.kind, "key": o.key, "reused": o.reused, "summary": o.summary,
+        })).collect::<Vec<_>>(),
+    });
+    write_atomic(
+        &dir.join("metrics.json"),
+        &serde_json::to_string_pretty(&metrics).unwrap_or_default(),
+    )?;
+    let path = dir.join("report.md");
+    write_atomic(&path, &md)?;
+    Ok(path)
+}

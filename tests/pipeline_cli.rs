@@ -1,0 +1,182 @@
+//! `lvrep run` through the real binary: the shipped example pipeline runs,
+//! writes its report, and a second run reuses every stage; `--explain` says
+//! why a stage is dirty; bad pipeline files are exit code 1.
+
+mod common;
+
+use std::path::Path;
+
+use common::*;
+
+/// A copy of the example project (pipeline, log, mapping) in a temp dir, so
+/// tests can edit it.
+fn project(dir: &Path) -> std::path::PathBuf {
+    std::fs::create_dir_all(dir.join("pipelines")).unwrap();
+    std::fs::create_dir_all(dir.join("datasets")).unwrap();
+    for f in ["pendulum-stream.mcap", "pendulum-stream.mapping.toml"] {
+        std::fs::copy(
+            root().join("datasets").join(f),
+            dir.join("datasets").join(f),
+        )
+        .unwrap();
+    }
+    let p = dir.join("pipelines/ingest-example.toml");
+    std::fs::copy(root().join("pipelines/ingest-example.toml"), &p).unwrap();
+    p
+}
+
+fn run_json(dir: &Path, args: &[&str]) -> (Vec<serde_json::Value>, String) {
+    let res = lvrep(dir)
+        .arg("--json")
+        .arg("run")
+        .args(args)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&res.stderr).to_string();
+    assert!(res.status.success(), "run failed: {stderr}");
+    let lines = String::from_utf8(res.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    (lines, stderr)
+}
+
+#[test]
+fn example_pipeline_runs_then_reuses() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = project(dir.path());
+    let ps = p.display().to_string();
+    let (first, _) = run_json(dir.path(), &[&ps]);
+    let stage = first
+        .iter()
+        .find(|v| v["type"] == "stage")
+        .expect("a stage line");
+    assert_eq!(stage["name"], "dataset");
+    assert_eq!(stage["reused"], false);
+    let key = stage["key"].as_str().unwrap().to_string();
+    let entry = dir.path().join(".lvrep/cache").join(&key);
+    assert!(entry.join("dataset.parquet").exists() && entry.join("record.json").exists());
+    let report = first
+        .iter()
+        .find(|v| v["type"] == "report")
+        .expect("a report line");
+    let md = std::fs::read_to_string(dir.path().join(report["path"].as_str().unwrap())).unwrap();
+    assert!(
+        md.contains("dataset (ingest)") && md.contains("episode return"),
+        "{md}"
+    );
+    assert!(
+        dir.path()
+            .join("reports/ingest-example/metrics.json")
+            .exists()
+    );
+    // The dataset in the cache is what a plain `lvrep ingest` makes.
+    let (meta, t) = lvrep::dataset::parquet::load(&entry.join("dataset.parquet")).unwrap();
+    assert_eq!(meta.obs_dim, 4);
+    assert_eq!(meta.act_dim, 2);
+    assert!(t.len() > 1000);
+    assert!(
+        stage["summary"]["dropped"]["gap_exceeded"]
+            .as_u64()
+            .unwrap()
+            > 0,
+        "the demo log has a dropout"
+    );
+
+    let (second, _) = run_json(dir.path(), &[&ps]);
+    let stage2 = second.iter().find(|v| v["type"] == "stage").unwrap();
+    assert_eq!(stage2["reused"], true);
+    assert_eq!(stage2["key"], key.as_str());
+
+    // A moved project keeps its cache: the key has no paths in it.
+    let moved = dir.path().join("moved");
+    std::fs::create_dir_all(&moved).unwrap();
+    let p2 = project(&moved);
+    let res = lvrep(dir.path())
+        .arg("--json")
+        .arg("run")
+        .arg(&p2)
+        .output()
+        .unwrap();
+    assert!(res.status.success());
+    let out = String::from_utf8(res.stdout).unwrap();
+    assert!(
+        out.contains(&key) && out.contains("\"reused\":true"),
+        "{out}"
+    );
+}
+
+#[test]
+fn explain_says_which_config_value_changed() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = project(dir.path());
+    let ps = p.display().to_string();
+    run_json(dir.path(), &[&ps]);
+    let text = std::fs::read_to_string(&p)
+        .unwrap()
+        .replace("drop_nonfinite = false", "drop_nonfinite = true");
+    std::fs::write(&p, text).unwrap();
+    let res = lvrep(dir.path())
+        .args(["run", "--explain", &ps])
+        .output()
+        .unwrap();
+    assert!(res.status.success());
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(err.contains("drop_nonfinite"), "{err}");
+    // A changed input is named too.
+    let mapping = dir.path().join("datasets/pendulum-stream.mapping.toml");
+    let m = std::fs::read_to_string(&mapping)
+        .unwrap()
+        .replace("max_gap_ms = 50", "max_gap_ms = 40");
+    std::fs::write(&mapping, m).unwrap();
+    let res = lvrep(dir.path())
+        .args(["run", "--explain", &ps])
+        .output()
+        .unwrap();
+    assert!(res.status.success());
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(err.contains("pendulum-stream.mapping.toml"), "{err}");
+}
+
+#[test]
+fn bad_pipeline_files_are_exit_code_1() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = project(dir.path());
+    let good = std::fs::read_to_string(&p).unwrap();
+    for (edit, needle) in [
+        (
+            good.replace("format = \"auto\"", "format = \"auto\"\nbogus_key = 3"),
+            "bogus_key",
+        ),
+        (
+            good.replace("kind = \"ingest\"", "kind = \"frobnicate\""),
+            "frobnicate",
+        ),
+        (
+            good.replace("seed = 0", "seed = 0\nunknown = true"),
+            "unknown",
+        ),
+        (
+            good.replace("pendulum-stream.mcap", "missing.mcap"),
+            "missing.mcap",
+        ),
+    ] {
+        std::fs::write(&p, &edit).unwrap();
+        let res = lvrep(dir.path()).arg("run").arg(&p).output().unwrap();
+        let err = String::from_utf8_lossy(&res.stderr);
+        assert_eq!(res.status.code(), Some(1), "{edit}\n{err}");
+        assert!(err.contains(needle), "{needle} not in: {err}");
+    }
+    assert!(
+        !dir.path().join(".lvrep/cache").exists() || no_entries(&dir.path().join(".lvrep/cache"))
+    );
+}
+
+/// No finished entry (a directory named by a 64-hex key) in the cache.
+fn no_entries(cache: &Path) -> bool {
+    std::fs::read_dir(cache)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .all(|e| !(e.path().is_dir() && e.file_name().len() == 64))
+}
