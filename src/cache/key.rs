@@ -196,16 +196,7 @@ fn explain_inputs(prev: &[InputHash], cur: &[InputHash], why: &mut Vec<String>) 
         .copied()
         .filter(|p| !cur_paths.contains(p))
         .collect();
-    if !added.is_empty() || !removed.is_empty() {
-        let mut parts = Vec::new();
-        if !added.is_empty() {
-            parts.push(format!("added {}", quoted_list(&added)));
-        }
-        if !removed.is_empty() {
-            parts.push(format!("removed {}", quoted_list(&removed)));
-        }
-        why.push(format!("inputs changed: {}", parts.join(", ")));
-    }
+    why.extend(added_removed("inputs changed", &added, &removed));
     for c in cur {
         if let Some(p) = prev.iter().find(|p| p.path == c.path)
             && p.sha256 != c.sha256
@@ -220,6 +211,18 @@ fn explain_inputs(prev: &[InputHash], cur: &[InputHash], why: &mut Vec<String>) 
     }
 }
 
+/// "LABEL: added `a`, removed `b`", when anything was added or removed.
+fn added_removed(label: &str, added: &[&str], removed: &[&str]) -> Option<String> {
+    let mut parts = Vec::new();
+    if !added.is_empty() {
+        parts.push(format!("added {}", quoted_list(added)));
+    }
+    if !removed.is_empty() {
+        parts.push(format!("removed {}", quoted_list(removed)));
+    }
+    (!parts.is_empty()).then(|| format!("{label}: {}", parts.join(", ")))
+}
+
 fn explain_upstream(prev: &[UpstreamKey], cur: &[UpstreamKey], why: &mut Vec<String>) {
     let added: Vec<&str> = cur
         .iter()
@@ -231,16 +234,7 @@ fn explain_upstream(prev: &[UpstreamKey], cur: &[UpstreamKey], why: &mut Vec<Str
         .filter(|p| !cur.iter().any(|c| c.name == p.name))
         .map(|p| p.name.as_str())
         .collect();
-    if !added.is_empty() || !removed.is_empty() {
-        let mut parts = Vec::new();
-        if !added.is_empty() {
-            parts.push(format!("added {}", quoted_list(&added)));
-        }
-        if !removed.is_empty() {
-            parts.push(format!("removed {}", quoted_list(&removed)));
-        }
-        why.push(format!("upstream stages changed: {}", parts.join(", ")));
-    }
+    why.extend(added_removed("upstream stages changed", &added, &removed));
     for c in cur {
         if let Some(p) = prev.iter().find(|p| p.name == c.name)
             && p.key != c.key
