@@ -17,14 +17,20 @@ use lvrep::progress::NoProgress;
 use mcap::read::LinearReader;
 use mcap::records::Record;
 
+/// The package root. Read at run time (cargo sets it for benches): a build
+/// shared between checkouts may have been compiled in another one.
+fn root() -> PathBuf {
+    std::env::var_os("CARGO_MANIFEST_DIR").map_or_else(|| PathBuf::from("."), PathBuf::from)
+}
+
 fn python() -> PathBuf {
     std::env::var_os("LVREP_PYTHON")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"))
+        .unwrap_or_else(|| root().join(".venv/bin/python"))
 }
 
 fn script() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/bench_ingest.py")
+    root().join("scripts/bench_ingest.py")
 }
 
 /// Reads the bytes and decompresses every chunk: what any reader must do.
@@ -74,7 +80,7 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(1_000_000);
-    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/bench-data");
+    let data = root().join("target/bench-data");
     std::fs::create_dir_all(&data).unwrap();
     let log = data.join(format!("transitions-{n}.mcap"));
     if !log.exists() {
@@ -133,7 +139,7 @@ fn main() {
         "aims": {"speedup_vs_python": ">= 10", "ratio_to_floor": "<= 3"},
         "lvrep_version": lvrep::VERSION,
     });
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("reports/bench");
+    let dir = root().join("reports/bench");
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(
         dir.join("ingest.json"),

@@ -8,6 +8,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 use std::sync::Arc;
+use std::sync::mpsc::SyncSender;
 
 use mcap::read::{Options, RawMessageStream};
 use rayon::prelude::*;
@@ -37,6 +38,28 @@ pub struct Decoded {
     /// 0-based index of the message within its topic, in file order.
     pub index: u64,
     pub value: Value,
+}
+
+/// A message of one of the requested topics before decoding, for callers
+/// that decode some encodings their own way (straight into a typed struct).
+pub struct Raw<'a> {
+    pub topic: usize,
+    pub log_time: u64,
+    pub index: u64,
+    pub data: &'a [u8],
+    decoder: &'a Decoder,
+}
+
+impl Raw<'_> {
+    /// Whether the message is JSON (so `data` can be deserialised directly).
+    pub fn is_json(&self) -> bool {
+        matches!(self.decoder, Decoder::Json)
+    }
+
+    /// Decodes the message by its channel's encoding.
+    pub fn decode(&self) -> Result<Value, String> {
+        self.decoder.decode(self.data)
+    }
 }
 
 /// A per-channel message decoder, chosen from its encoding and schema.
@@ -112,61 +135,80 @@ struct Pending {
     data: Vec<u8>,
 }
 
-/// Reads every message on `topics`, calling `sink` in file order. A topic
-/// the file never declares is an error naming the topics it has; a message
-/// that does not decode is an error naming its topic and index.
-pub fn read_topics<E: From<Error>>(
-    path: &Path,
-    topics: &[&str],
-    progress: &dyn Progress,
-    mut sink: impl FnMut(Decoded) -> Result<(), E>,
-) -> Result<ReadStats, E> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    if !bytes.starts_with(MAGIC) {
-        return Err(Error::invalid(path, "not an MCAP file (bad magic)").into());
-    }
-    let total = mcap::Summary::read(&bytes)
-        .ok()
-        .flatten()
-        .and_then(|s| s.stats.map(|st| st.message_count));
-    let task = progress.task(&format!("reading {}", path.display()), total);
-    let stream = RawMessageStream::new_with_options(&bytes, Options::ValidateChunkCrcs.into())
-        .map_err(|e| Error::invalid(path, format!("not a readable MCAP file: {e}")))?;
-    let mut stream = stream;
+/// Messages read from the file, not yet decoded.
+struct Batch {
+    messages: Vec<Pending>,
+    /// Messages of any topic read for this batch (for progress).
+    read: u64,
+}
+
+/// What the scan saw besides the messages.
+struct Scan {
+    counts: Vec<u64>,
+    seen_topics: Vec<String>,
+}
+
+/// Reads the file's records in order, decompressing chunks, and sends the
+/// messages of the requested topics in batches. Errors are sent too; the
+/// scan stops when the receiver hangs up.
+fn scan(bytes: &[u8], path: &Path, topics: &[&str], tx: SyncSender<Result<Batch, Error>>) -> Scan {
+    let mut counts = vec![0u64; topics.len()];
+    let mut seen_topics: Vec<String> = Vec::new();
+    let mut out = Scan {
+        counts: vec![],
+        seen_topics: vec![],
+    };
+    let fail = |e: Error| {
+        let _ = tx.send(Err(e));
+    };
+    let mut stream =
+        match RawMessageStream::new_with_options(bytes, Options::ValidateChunkCrcs.into()) {
+            Ok(s) => s,
+            Err(e) => {
+                fail(Error::invalid(
+                    path,
+                    format!("not a readable MCAP file: {e}"),
+                ));
+                return out;
+            }
+        };
     // Per channel id: the requested topic and its decoder, or None to skip.
     let mut channels: HashMap<u16, Option<(usize, Arc<Decoder>)>> = HashMap::new();
-    let mut seen_topics: Vec<String> = Vec::new();
-    let mut counts = vec![0u64; topics.len()];
     let mut pending: Vec<Pending> = Vec::with_capacity(BATCH);
-    let mut read = 0u64;
-    let mut reported = 0u64;
+    let (mut read, mut reported) = (0u64, 0u64);
     loop {
         let next = stream.next();
         let done = next.is_none();
         if let Some(msg) = next {
-            let msg = msg.map_err(|e| {
-                Error::invalid(
-                    path,
-                    format!("corrupt or truncated MCAP after {read} messages: {e}"),
-                )
-            })?;
+            let msg = match msg {
+                Ok(m) => m,
+                Err(e) => {
+                    fail(Error::invalid(
+                        path,
+                        format!("corrupt or truncated MCAP after {read} messages: {e}"),
+                    ));
+                    return out;
+                }
+            };
             read += 1;
             let id = msg.header.channel_id;
             if let std::collections::hash_map::Entry::Vacant(slot) = channels.entry(id) {
-                let ch = stream.get_channel(id).ok_or_else(|| {
-                    Error::invalid(
+                let Some(ch) = stream.get_channel(id) else {
+                    fail(Error::invalid(
                         path,
                         format!("message {read} refers to unknown channel {id}"),
-                    )
-                })?;
+                    ));
+                    return out;
+                };
                 seen_topics.push(ch.topic.clone());
                 let entry = match topics.iter().position(|t| *t == ch.topic) {
-                    Some(t) => {
-                        let dec = Decoder::for_channel(&ch).map_err(|e| {
-                            Error::invalid(path, format!("topic {}: {e}", ch.topic))
-                        })?;
-                        Some((t, Arc::new(dec)))
-                    }
+                    Some(t) => match Decoder::for_channel(&ch) {
+                        Ok(dec) => Some((t, Arc::new(dec))),
+                        Err(e) => {
+                            fail(Error::invalid(path, format!("topic {}: {e}", ch.topic)));
+                            return out;
+                        }
+                    },
                     None => None,
                 };
                 slot.insert(entry);
@@ -183,37 +225,110 @@ pub fn read_topics<E: From<Error>>(
             }
         }
         if pending.len() >= BATCH || (done && !pending.is_empty()) {
-            if interrupted() {
-                return Err(Error::Decode("interrupted".into()).into());
-            }
-            let decoded: Vec<Result<Decoded, Error>> = pending
-                .par_drain(..)
-                .map(|p| {
-                    let value = p.decoder.decode(&p.data).map_err(|e| {
-                        Error::invalid(
-                            path,
-                            format!("topic {}, message {}: {e}", topics[p.topic], p.index),
-                        )
-                    })?;
-                    Ok(Decoded {
-                        topic: p.topic,
-                        log_time: p.log_time,
-                        index: p.index,
-                        value,
-                    })
-                })
-                .collect();
-            task.inc(read - reported);
+            let messages = std::mem::replace(&mut pending, Vec::with_capacity(BATCH));
+            let batch = Batch {
+                messages,
+                read: read - reported,
+            };
             reported = read;
-            for d in decoded {
-                sink(d?)?;
+            if tx.send(Ok(batch)).is_err() {
+                return out;
             }
         }
         if done {
             break;
         }
     }
+    out.counts = counts;
+    out.seen_topics = seen_topics;
+    out
+}
+
+/// Reads every message on `topics`, calling `sink` in file order. A topic
+/// the file never declares is an error naming the topics it has; a message
+/// that does not decode is an error naming its topic and index.
+pub fn read_topics<E: From<Error> + Send>(
+    path: &Path,
+    topics: &[&str],
+    progress: &dyn Progress,
+    sink: impl FnMut(Decoded) -> Result<(), E>,
+) -> Result<ReadStats, E> {
+    let decode = |raw: Raw<'_>| -> Result<Decoded, E> {
+        let value = raw.decode().map_err(|e| {
+            Error::invalid(
+                path,
+                format!("topic {}, message {}: {e}", topics[raw.topic], raw.index),
+            )
+        })?;
+        Ok(Decoded {
+            topic: raw.topic,
+            log_time: raw.log_time,
+            index: raw.index,
+            value,
+        })
+    };
+    read_topics_with(path, topics, progress, &decode, sink)
+}
+
+/// [`read_topics`] with a `map` that decodes each message into what the
+/// caller keeps, run in parallel (so decoding and per-message extraction
+/// cost no sequential time); `sink` gets the results in file order.
+pub fn read_topics_with<T: Send, E: From<Error> + Send>(
+    path: &Path,
+    topics: &[&str],
+    progress: &dyn Progress,
+    map: &(dyn Fn(Raw<'_>) -> Result<T, E> + Sync),
+    mut sink: impl FnMut(T) -> Result<(), E>,
+) -> Result<ReadStats, E> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    if !bytes.starts_with(MAGIC) {
+        return Err(Error::invalid(path, "not an MCAP file (bad magic)").into());
+    }
+    let total = mcap::Summary::read(&bytes)
+        .ok()
+        .flatten()
+        .and_then(|s| s.stats.map(|st| st.message_count));
+    let task = progress.task(&format!("reading {}", path.display()), total);
+    // One thread reads the file and decompresses its chunks while the
+    // others decode the previous batch: a bounded channel of batches keeps
+    // the two overlapped and the memory bounded.
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Batch, Error>>(2);
+    let scanned = std::thread::scope(|scope| -> Result<Scan, E> {
+        let producer = scope.spawn(|| scan(&bytes, path, topics, tx));
+        // Owned here, so an early return hangs up and the producer stops.
+        let rx = rx;
+        for batch in rx.iter() {
+            let batch = batch?;
+            if interrupted() {
+                return Err(Error::Decode("interrupted".into()).into());
+            }
+            let decoded: Vec<Result<T, E>> = batch
+                .messages
+                .par_iter()
+                .map(|p| {
+                    map(Raw {
+                        topic: p.topic,
+                        log_time: p.log_time,
+                        index: p.index,
+                        data: &p.data,
+                        decoder: &p.decoder,
+                    })
+                })
+                .collect();
+            task.inc(batch.read);
+            for d in decoded {
+                sink(d?)?;
+            }
+        }
+        producer
+            .join()
+            .map_err(|_| Error::Decode("the MCAP reader thread panicked".into()).into())
+    })?;
     task.finish();
+    let Scan {
+        counts,
+        mut seen_topics,
+    } = scanned;
     for (t, topic) in topics.iter().enumerate() {
         if counts[t] == 0 && !seen_topics.iter().any(|s| s == topic) {
             seen_topics.sort();

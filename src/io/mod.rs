@@ -80,3 +80,12 @@ impl Error {
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Mode 0666 before the umask, as for any file a program creates: an output
+/// written to a temporary file and renamed would otherwise keep the
+/// temporary file's private 0600. (lvrep is built for Linux, where MuJoCo's
+/// library is.)
+pub fn world_readable() -> std::fs::Permissions {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::Permissions::from_mode(0o666)
+}

@@ -10,9 +10,11 @@ use arrow::array::RecordBatch;
 use arrow::datatypes::SchemaRef;
 use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::arrow_writer::compute_leaves;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
+use rayon::prelude::*;
 
 use super::{Error, Result};
 
@@ -51,15 +53,21 @@ pub fn write<E: From<Error>>(
     let tmp = tempfile::Builder::new()
         .prefix(".lvrep-tmp-")
         .suffix(".parquet")
+        .permissions(super::world_readable())
         .tempfile_in(dir)
         .map_err(|e| Error::io(dir, e))?;
     let props = WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).map_err(|e| {
+        // Level 1, as Arrow C++ (pyarrow) defaults to: most of the gain for
+        // a fraction of the time.
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(1).map_err(|e| {
             Error::Parquet {
                 path: path.to_path_buf(),
                 source: e,
             }
         })?))
+        // Floats rarely repeat: dictionary pages would only be built and
+        // thrown away.
+        .set_dictionary_enabled(false)
         .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
         .set_key_value_metadata(Some(
             metadata
@@ -73,9 +81,33 @@ pub fn write<E: From<Error>>(
         source,
     };
     let file = tmp.reopen().map_err(|e| Error::io(tmp.path(), e))?;
-    let mut writer = ArrowWriter::try_new(file, schema, Some(props)).map_err(pq)?;
-    for batch in batches {
-        writer.write(&batch?).map_err(pq)?;
+    // The Arrow writer sets up the file (schema, metadata with the encoded
+    // Arrow schema); the row groups are then encoded column by column in
+    // parallel, which is where writing spends its time.
+    let (mut writer, factory) = ArrowWriter::try_new(file, schema.clone(), Some(props))
+        .and_then(|w| w.into_serialized_writer())
+        .map_err(pq)?;
+    for (index, batch) in batches.into_iter().enumerate() {
+        let batch = batch?;
+        let mut leaves = Vec::new();
+        for (field, array) in schema.fields().iter().zip(batch.columns()) {
+            leaves.extend(compute_leaves(field, array).map_err(pq)?);
+        }
+        let columns = factory.create_column_writers(index).map_err(pq)?;
+        let chunks = columns
+            .into_par_iter()
+            .zip(leaves.into_par_iter())
+            .map(|(mut column, leaf)| {
+                column.write(&leaf)?;
+                column.close()
+            })
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(pq)?;
+        let mut row_group = writer.next_row_group().map_err(pq)?;
+        for chunk in chunks {
+            chunk.append_to_row_group(&mut row_group).map_err(pq)?;
+        }
+        row_group.close().map_err(pq)?;
     }
     let file = writer.into_inner().map_err(pq)?;
     file.sync_all().map_err(|e| Error::io(tmp.path(), e))?;

@@ -23,7 +23,10 @@ fn write_atomic(path: &Path, text: &str) -> Result<(), Error> {
         source,
     };
     let dir = path.parent().unwrap_or(Path::new("."));
-    let tmp = tempfile::NamedTempFile::new_in(dir).map_err(io)?;
+    let tmp = tempfile::Builder::new()
+        .permissions(crate::io::world_readable())
+        .tempfile_in(dir)
+        .map_err(io)?;
     std::fs::write(tmp.path(), text).map_err(io)?;
     tmp.persist(path).map_err(|e| io(e.error))?;
     Ok(())
