@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Create (or refresh) the Python virtual environment used by lvrep's test fixtures,
-# tests/python/check_parquet.py and scripts/bench_ingest.py.
+# tests/python/check_parquet.py, tests/python/gym_reference.py and the
+# scripts/bench_*.py peers.
 #
 #   scripts/setup-python.sh            # create .venv/ at the repo root if needed
 #   PYTHON=python3.11 scripts/setup-python.sh
@@ -43,6 +44,6 @@ fi
 echo "setup-python: installing $(basename "$req") into $venv"
 rm -f "$stamp"
 "$venv/bin/python" -m pip install --disable-pip-version-check --no-input -q -r "$req"
-"$venv/bin/python" -c 'import mcap, mcap_protobuf, mcap_ros2, h5py, pyarrow, polars, numpy, google.protobuf'
+"$venv/bin/python" -c 'import mcap, mcap_protobuf, mcap_ros2, h5py, pyarrow, polars, numpy, google.protobuf, mujoco, gymnasium.envs.mujoco'
 echo "$want" > "$stamp"
 echo "setup-python: done"

@@ -3,6 +3,7 @@
 //! `main.rs` is a thin CLI over this library; see DESIGN.md for the map.
 
 pub mod dataset;
+pub mod env;
 pub mod io;
 pub mod progress;
 pub mod stages;
