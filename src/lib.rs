@@ -2,10 +2,14 @@
 //! (LV-Rep, ICLR 2023) as a batch pipeline of cached stages. The binary in
 //! `main.rs` is a thin CLI over this library; see DESIGN.md for the map.
 
+pub mod cache;
+pub mod cli;
 pub mod dataset;
 pub mod env;
 pub mod io;
+pub mod pipeline;
 pub mod progress;
+pub mod report;
 pub mod stages;
 
 /// The lvrep version recorded in datasets and cache keys.
