@@ -5,10 +5,13 @@ CARGO ?= cargo
 VENV := .venv
 export LVREP_PYTHON := $(abspath $(VENV))/bin/python
 
-.PHONY: demo test setup setup-system setup-python build lint bench-ingest clean-cache
+.PHONY: demo test setup setup-system setup-python build lint bench-ingest bench-env clean-cache
 
+# Debian packages, then MuJoCo 3.17.0 and Gymnasium's model XML from PyPI
+# wheels into .deps/ (the build links and embeds them, so before any cargo).
 setup-system:
 	bash scripts/setup-system.sh
+	bash scripts/setup-mujoco.sh
 
 setup-python:
 	bash scripts/setup-python.sh
@@ -35,6 +38,10 @@ test: setup lint
 ## Throughput of MCAP -> Parquet against the Python mcap + pyarrow script; writes reports/bench/ingest.json.
 bench-ingest: setup
 	bash scripts/bench-ingest.sh
+
+## Env steps/s against Gymnasium and the bare mj_step loop; writes reports/bench/env.json.
+bench-env: setup
+	$(CARGO) bench --locked --bench env
 
 clean-cache:
 	rm -rf .lvrep/cache

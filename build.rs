@@ -28,7 +28,12 @@ fn main() {
     let Some(assets) = std::env::var_os("LVREP_GYM_ASSETS") else {
         panic!("LVREP_GYM_ASSETS is not set: .cargo/config.toml sets it; {hint}");
     };
-    for xml in ["half_cheetah.xml", "hopper.xml", "walker2d_v5.xml", "ant.xml"] {
+    for xml in [
+        "half_cheetah.xml",
+        "hopper.xml",
+        "walker2d_v5.xml",
+        "ant.xml",
+    ] {
         let path = Path::new(&assets).join(xml);
         if !path.is_file() {
             panic!("{} not found: {hint}", path.display());

@@ -11,24 +11,14 @@
 //! `tests/python/gym_reference.py` replays the segments through
 //! `ClipAction(gymnasium.make(id))`.
 
+mod common;
+
 use std::io::Write;
-use std::path::PathBuf;
 use std::process::{Command, Stdio};
 
 use lvrep::env::{Env, EnvId, Step, rng_for_episode};
 use rand::RngExt;
 use serde_json::{Value, json};
-
-/// The Python of the test venv: `LVREP_PYTHON`, else `.venv/bin/python` at
-/// the repository root (`make setup-python`). A missing venv fails the test:
-/// the Python reference is what this test checks against.
-fn python() -> PathBuf {
-    let p = std::env::var_os("LVREP_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"));
-    assert!(p.exists(), "{} not found: run `make setup-python` (or set LVREP_PYTHON)", p.display());
-    p
-}
 
 /// One stretch of steps from a given state.
 struct Segment {
@@ -41,7 +31,12 @@ struct Segment {
 
 /// Steps `env` from its current state (which `seg` records) until the
 /// episode ends or `max_steps` have been taken.
-fn play(env: &mut Env, rng: &mut rand_chacha::ChaCha8Rng, obs0: Vec<f64>, max_steps: usize) -> Segment {
+fn play(
+    env: &mut Env,
+    rng: &mut rand_chacha::ChaCha8Rng,
+    obs0: Vec<f64>,
+    max_steps: usize,
+) -> Segment {
     let mut seg = Segment {
         qpos: env.qpos().to_vec(),
         qvel: env.qvel().to_vec(),
@@ -51,7 +46,9 @@ fn play(env: &mut Env, rng: &mut rand_chacha::ChaCha8Rng, obs0: Vec<f64>, max_st
     };
     let act_dim = env.spec().act_dim;
     while seg.steps.len() < max_steps {
-        let action: Vec<f32> = (0..act_dim).map(|_| rng.random_range(-1.1f32..1.1)).collect();
+        let action: Vec<f32> = (0..act_dim)
+            .map(|_| rng.random_range(-1.1f32..1.1))
+            .collect();
         let step = env.step(&action).expect("action of the right size");
         let done = step.terminated || step.truncated;
         seg.actions.push(action);
@@ -64,7 +61,9 @@ fn play(env: &mut Env, rng: &mut rand_chacha::ChaCha8Rng, obs0: Vec<f64>, max_st
 }
 
 fn episode_ended(seg: &Segment) -> bool {
-    seg.steps.last().is_some_and(|s| s.terminated || s.truncated)
+    seg.steps
+        .last()
+        .is_some_and(|s| s.terminated || s.truncated)
 }
 
 /// The segments for one environment: at least `min_steps` steps and
@@ -85,8 +84,9 @@ fn segments(id: EnvId, min_steps: usize, min_ends: usize) -> Vec<Segment> {
     {
         let mut replay = Env::new(id).unwrap();
         replay.set_state(&first.qpos, &first.qvel).unwrap();
+        let n = first.actions.len();
         for (t, a) in first.actions.iter().enumerate() {
-            if [5, 40, 120, 300].contains(&t) {
+            if [5, n / 3, 2 * n / 3, 300].contains(&t) {
                 logged.push((replay.qpos().to_vec(), replay.qvel().to_vec()));
             }
             replay.step(a).unwrap();
@@ -115,7 +115,11 @@ fn hexes(xs: &[f64]) -> Vec<String> {
 /// `float.hex()` format, which Python's `float.fromhex` reads exactly.
 fn py_hex(x: f64) -> String {
     if x == 0.0 {
-        return if x.is_sign_negative() { "-0x0.0p+0".into() } else { "0x0.0p+0".into() };
+        return if x.is_sign_negative() {
+            "-0x0.0p+0".into()
+        } else {
+            "0x0.0p+0".into()
+        };
     }
     assert!(x.is_finite(), "non-finite state value {x}");
     let bits = x.to_bits();
@@ -138,9 +142,15 @@ fn from_py_hex(s: &str) -> f64 {
         _ => {}
     }
     let (neg, rest) = s.strip_prefix('-').map_or((false, s), |r| (true, r));
-    let rest = rest.strip_prefix("0x").unwrap_or_else(|| panic!("bad hex float {s}"));
-    let (mantissa, exp) = rest.split_once('p').unwrap_or_else(|| panic!("bad hex float {s}"));
-    let exp: i32 = exp.parse().unwrap_or_else(|_| panic!("bad exponent in {s}"));
+    let rest = rest
+        .strip_prefix("0x")
+        .unwrap_or_else(|| panic!("bad hex float {s}"));
+    let (mantissa, exp) = rest
+        .split_once('p')
+        .unwrap_or_else(|| panic!("bad hex float {s}"));
+    let exp: i32 = exp
+        .parse()
+        .unwrap_or_else(|_| panic!("bad exponent in {s}"));
     let (int_part, frac) = mantissa.split_once('.').unwrap_or((mantissa, ""));
     let mut value = u64::from_str_radix(int_part, 16).unwrap() as f64;
     let mut scale = 1.0 / 16.0;
@@ -163,47 +173,96 @@ struct Diff {
 }
 
 fn compare(id: EnvId, segs: &[Segment], answer: &Value) -> Diff {
-    let got = answer["segments"].as_array().expect("segments in the answer");
+    let got = answer["segments"]
+        .as_array()
+        .expect("segments in the answer");
     assert_eq!(got.len(), segs.len(), "{id}: segment count");
-    let mut d = Diff { max_obs: 0.0, max_reward: 0.0, mismatches: Vec::new(), steps: 0, terminations: 0, truncations: 0 };
-    let mut note = |d: &mut Diff, what: String| {
+    let mut d = Diff {
+        max_obs: 0.0,
+        max_reward: 0.0,
+        mismatches: Vec::new(),
+        steps: 0,
+        terminations: 0,
+        truncations: 0,
+    };
+    let note = |d: &mut Diff, what: String| {
         if d.mismatches.len() < 10 {
             d.mismatches.push(what);
         }
     };
     for (k, (seg, py)) in segs.iter().zip(got).enumerate() {
-        let py_obs0: Vec<f64> = py["obs0"].as_array().unwrap().iter().map(|v| from_py_hex(v.as_str().unwrap())).collect();
+        let py_obs0: Vec<f64> = py["obs0"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| from_py_hex(v.as_str().unwrap()))
+            .collect();
         for (a, b) in seg.obs0.iter().zip(&py_obs0) {
             d.max_obs = d.max_obs.max((a - b).abs());
         }
-        if seg.obs0.iter().map(|x| x.to_bits()).ne(py_obs0.iter().map(|x| x.to_bits())) {
+        if seg
+            .obs0
+            .iter()
+            .map(|x| x.to_bits())
+            .ne(py_obs0.iter().map(|x| x.to_bits()))
+        {
             note(&mut d, format!("segment {k}: initial obs differ"));
         }
         let py_steps = py["steps"].as_array().unwrap();
-        assert_eq!(py_steps.len(), seg.steps.len(), "{id} segment {k}: step count");
+        assert_eq!(
+            py_steps.len(),
+            seg.steps.len(),
+            "{id} segment {k}: step count"
+        );
         for (t, (r, p)) in seg.steps.iter().zip(py_steps).enumerate() {
             d.steps += 1;
             d.terminations += r.terminated as usize;
             d.truncations += r.truncated as usize;
-            let obs: Vec<f64> = p["obs"].as_array().unwrap().iter().map(|v| from_py_hex(v.as_str().unwrap())).collect();
             let reward = from_py_hex(p["reward"].as_str().unwrap());
-            assert_eq!(obs.len(), r.obs.len(), "{id}: obs size");
-            for (a, b) in r.obs.iter().zip(&obs) {
-                d.max_obs = d.max_obs.max((a - b).abs());
-            }
             d.max_reward = d.max_reward.max((r.reward - reward).abs());
-            let same_obs = r.obs.iter().map(|x| x.to_bits()).eq(obs.iter().map(|x| x.to_bits()));
-            if !same_obs {
-                note(&mut d, format!("segment {k} step {t}: obs differ"));
+            if let Some(obs) = p["obs"].as_array() {
+                let obs: Vec<f64> = obs
+                    .iter()
+                    .map(|v| from_py_hex(v.as_str().unwrap()))
+                    .collect();
+                assert_eq!(obs.len(), r.obs.len(), "{id}: obs size");
+                for (a, b) in r.obs.iter().zip(&obs) {
+                    d.max_obs = d.max_obs.max((a - b).abs());
+                }
+                if r.obs
+                    .iter()
+                    .map(|x| x.to_bits())
+                    .ne(obs.iter().map(|x| x.to_bits()))
+                {
+                    note(&mut d, format!("segment {k} step {t}: obs differ"));
+                }
             }
             if r.reward.to_bits() != reward.to_bits() {
-                note(&mut d, format!("segment {k} step {t}: reward {} vs gymnasium {reward}", r.reward));
+                note(
+                    &mut d,
+                    format!(
+                        "segment {k} step {t}: reward {} vs gymnasium {reward}",
+                        r.reward
+                    ),
+                );
             }
             if r.terminated != p["terminated"].as_bool().unwrap() {
-                note(&mut d, format!("segment {k} step {t}: terminated {} vs gymnasium", r.terminated));
+                note(
+                    &mut d,
+                    format!(
+                        "segment {k} step {t}: terminated {} vs gymnasium",
+                        r.terminated
+                    ),
+                );
             }
             if r.truncated != p["truncated"].as_bool().unwrap() {
-                note(&mut d, format!("segment {k} step {t}: truncated {} vs gymnasium", r.truncated));
+                note(
+                    &mut d,
+                    format!(
+                        "segment {k} step {t}: truncated {} vs gymnasium",
+                        r.truncated
+                    ),
+                );
             }
         }
     }
@@ -211,26 +270,47 @@ fn compare(id: EnvId, segs: &[Segment], answer: &Value) -> Diff {
 }
 
 fn parity(id: EnvId, min_ends: usize) {
-    let segs = segments(id, 1200, min_ends);
+    check(id, 1200, min_ends, false);
+}
+
+/// Plays at least `min_steps` steps and `min_ends` episode ends on both
+/// sides and asserts they agree; `rewards_only` leaves the observations out
+/// of the comparison (and of the JSON), for long runs.
+fn check(id: EnvId, min_steps: usize, min_ends: usize, rewards_only: bool) {
+    let segs = segments(id, min_steps, min_ends);
     let request = json!({
         "env": id.name(),
+        "rewards_only": rewards_only,
         "segments": segs.iter().map(|s| json!({
             "qpos": hexes(&s.qpos),
             "qvel": hexes(&s.qvel),
             "actions": s.actions.iter().map(|a| a.iter().map(|&x| py_hex(f64::from(x))).collect::<Vec<_>>()).collect::<Vec<_>>(),
         })).collect::<Vec<_>>(),
     });
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/python/gym_reference.py");
-    let mut child = Command::new(python())
+    let script = common::root().join("tests/python/gym_reference.py");
+    // MuJoCo's Python bindings append compiler warnings to MUJOCO_LOG.TXT
+    // in the working directory: keep that out of the checkout.
+    let cwd = tempfile::tempdir().unwrap();
+    let mut child = Command::new(common::python())
         .arg(&script)
+        .current_dir(cwd.path())
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .expect("python starts");
-    child.stdin.take().unwrap().write_all(request.to_string().as_bytes()).unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(request.to_string().as_bytes())
+        .unwrap();
     let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "gym_reference.py failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "gym_reference.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let answer: Value = serde_json::from_slice(&out.stdout).expect("JSON from gym_reference.py");
 
     let d = compare(id, &segs, &answer);
@@ -251,8 +331,11 @@ fn parity(id: EnvId, min_ends: usize) {
         d.max_reward,
         d.mismatches.join("\n")
     );
-    assert!(d.steps >= 1000);
-    assert!(d.terminations + d.truncations >= min_ends, "{id}: too few episode ends to check them");
+    assert!(d.steps >= min_steps.min(1000));
+    assert!(
+        d.terminations + d.truncations >= min_ends,
+        "{id}: too few episode ends to check them"
+    );
 }
 
 #[test]
@@ -276,9 +359,28 @@ fn ant_matches_gymnasium() {
     parity(EnvId::AntV5, 1);
 }
 
+/// Ant's contact cost sums 84 squared forces; NumPy's pairwise order and a
+/// left-to-right sum give a different reward in about 1 step in 5000 (most
+/// forces are clipped to ±1 or zero), too rare for the run above. This one
+/// is long enough to catch the order, and compares rewards only.
+#[test]
+fn ant_rewards_match_gymnasium_over_a_long_run() {
+    check(EnvId::AntV5, 30_000, 1, true);
+}
+
 #[test]
 fn hex_floats_round_trip() {
-    for x in [0.0, -0.0, 1.0, -2.5, 0.1, 1e-300, 5e-324, f64::MAX, -123.456e7] {
+    for x in [
+        0.0,
+        -0.0,
+        1.0,
+        -2.5,
+        0.1,
+        1e-300,
+        5e-324,
+        f64::MAX,
+        -123.456e7,
+    ] {
         let back = from_py_hex(&py_hex(x));
         assert_eq!(back.to_bits(), x.to_bits(), "{x} via {}", py_hex(x));
     }

@@ -12,7 +12,10 @@
 use super::{Data, Noise, Position, ResetNoise, ctrl_cost, npsum};
 
 pub(super) const FRAME_SKIP: usize = 5;
-pub(super) const RESET_NOISE: ResetNoise = ResetNoise { qpos: Noise::Uniform(0.1), qvel: Noise::Normal(0.1) };
+pub(super) const RESET_NOISE: ResetNoise = ResetNoise {
+    qpos: Noise::Uniform(0.1),
+    qvel: Noise::Normal(0.1),
+};
 const FORWARD_REWARD_WEIGHT: f64 = 1.0;
 const CTRL_COST_WEIGHT: f32 = 0.5f64 as f32;
 const CONTACT_COST_WEIGHT: f64 = 0.0005;
@@ -45,7 +48,9 @@ pub(super) fn observe(d: &Data, obs: &mut Vec<f64>) {
 
 fn is_healthy(d: &Data) -> bool {
     let z = d.qpos()[2];
-    d.qpos().iter().chain(d.qvel()).all(|s| s.is_finite()) && HEALTHY_Z_RANGE.0 <= z && z <= HEALTHY_Z_RANGE.1
+    d.qpos().iter().chain(d.qvel()).all(|s| s.is_finite())
+        && HEALTHY_Z_RANGE.0 <= z
+        && z <= HEALTHY_Z_RANGE.1
 }
 
 /// `contact_cost_weight · np.sum(np.square(clip(cfrc_ext)))`: NumPy sums the
@@ -68,7 +73,13 @@ fn contact_cost(d: &Data) -> f64 {
 }
 
 /// `(reward, terminated)` after a step from `before` to `after`.
-pub(super) fn reward(d: &Data, before: Position, after: Position, dt: f64, action: &[f32]) -> (f64, bool) {
+pub(super) fn reward(
+    d: &Data,
+    before: Position,
+    after: Position,
+    dt: f64,
+    action: &[f32],
+) -> (f64, bool) {
     let x_velocity = (after[0] - before[0]) / dt;
     let forward_reward = x_velocity * FORWARD_REWARD_WEIGHT;
     let healthy = is_healthy(d);

@@ -7,7 +7,10 @@
 use super::{Data, Noise, Position, ResetNoise, ctrl_cost};
 
 pub(super) const FRAME_SKIP: usize = 5;
-pub(super) const RESET_NOISE: ResetNoise = ResetNoise { qpos: Noise::Uniform(0.1), qvel: Noise::Normal(0.1) };
+pub(super) const RESET_NOISE: ResetNoise = ResetNoise {
+    qpos: Noise::Uniform(0.1),
+    qvel: Noise::Normal(0.1),
+};
 const FORWARD_REWARD_WEIGHT: f64 = 1.0;
 /// A Python float meets a float32 sum in NumPy as `np.float32(0.1)`: the f64
 /// rounded to f32, which is what `as` does.
@@ -23,7 +26,13 @@ pub(super) fn observe(d: &Data, obs: &mut Vec<f64>) {
 }
 
 /// `(reward, terminated)` after a step from `before` to `after`.
-pub(super) fn reward(_d: &Data, before: Position, after: Position, dt: f64, action: &[f32]) -> (f64, bool) {
+pub(super) fn reward(
+    _d: &Data,
+    before: Position,
+    after: Position,
+    dt: f64,
+    action: &[f32],
+) -> (f64, bool) {
     let x_velocity = (after[0] - before[0]) / dt;
     let forward_reward = FORWARD_REWARD_WEIGHT * x_velocity;
     let ctrl = ctrl_cost(CTRL_COST_WEIGHT, action);

@@ -77,7 +77,12 @@ pub enum EnvId {
 
 impl EnvId {
     /// Every id, in the order error messages list them.
-    pub const ALL: [EnvId; 4] = [EnvId::HalfCheetahV5, EnvId::HopperV5, EnvId::Walker2dV5, EnvId::AntV5];
+    pub const ALL: [EnvId; 4] = [
+        EnvId::HalfCheetahV5,
+        EnvId::HopperV5,
+        EnvId::Walker2dV5,
+        EnvId::AntV5,
+    ];
 
     /// Gymnasium's name, e.g. `Hopper-v5`.
     pub fn name(self) -> &'static str {
@@ -128,7 +133,9 @@ impl FromStr for EnvId {
         EnvId::ALL
             .into_iter()
             .find(|id| id.name() == s)
-            .ok_or_else(|| EnvError::UnknownEnv { name: s.to_string() })
+            .ok_or_else(|| EnvError::UnknownEnv {
+                name: s.to_string(),
+            })
     }
 }
 
@@ -205,9 +212,18 @@ pub enum EnvError {
     #[error("unknown environment '{name}' (known: {})", EnvId::ALL.map(EnvId::name).join(", "))]
     UnknownEnv { name: String },
     #[error("{env}: action has {got} values, the environment takes {expected}")]
-    ActionDim { env: EnvId, expected: usize, got: usize },
+    ActionDim {
+        env: EnvId,
+        expected: usize,
+        got: usize,
+    },
     #[error("{env}: {what} has {got} values, the model has {expected}")]
-    StateDim { env: EnvId, what: &'static str, expected: usize, got: usize },
+    StateDim {
+        env: EnvId,
+        what: &'static str,
+        expected: usize,
+        got: usize,
+    },
     #[error("{env}: MuJoCo could not load the embedded model: {source}")]
     Model {
         env: EnvId,
@@ -226,7 +242,10 @@ impl EnvError {
     /// True when the caller's input is at fault (an id, an action or a state
     /// of the wrong shape), false for failures of MuJoCo itself.
     pub fn is_bad_input(&self) -> bool {
-        matches!(self, EnvError::UnknownEnv { .. } | EnvError::ActionDim { .. } | EnvError::StateDim { .. })
+        matches!(
+            self,
+            EnvError::UnknownEnv { .. } | EnvError::ActionDim { .. } | EnvError::StateDim { .. }
+        )
     }
 }
 
@@ -263,7 +282,11 @@ impl Env {
         let ffi = model.ffi();
         let (nq, nv, nu) = (ffi.nq as usize, ffi.nv as usize, ffi.nu as usize);
         let dt = ffi.opt.timestep * id.frame_skip() as f64;
-        let (action_low, action_high) = model.actuator_ctrlrange().iter().map(|r| (r[0] as f32, r[1] as f32)).unzip();
+        let (action_low, action_high) = model
+            .actuator_ctrlrange()
+            .iter()
+            .map(|r| (r[0] as f32, r[1] as f32))
+            .unzip();
         let nbody = ffi.nbody as usize;
         let obs_dim = match id {
             EnvId::HalfCheetahV5 => half_cheetah::obs_dim(nq, nv),
@@ -286,7 +309,14 @@ impl Env {
         // Gymnasium's init_qpos/init_qvel: the state of a fresh mjData.
         let init_qpos = data.qpos().to_vec();
         let init_qvel = data.qvel().to_vec();
-        Ok(Env { spec, data, init_qpos, init_qvel, elapsed_steps: 0, action: vec![0.0; nu] })
+        Ok(Env {
+            spec,
+            data,
+            init_qpos,
+            init_qvel,
+            elapsed_steps: 0,
+            action: vec![0.0; nu],
+        })
     }
 
     pub fn spec(&self) -> &EnvSpec {
@@ -340,9 +370,17 @@ impl Env {
     /// `mj_forward`, step count 0. Returns the observation.
     pub fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<Vec<f64>, EnvError> {
         let env = self.spec.id;
-        for (what, got, expected) in [("qpos", qpos.len(), self.spec.nq), ("qvel", qvel.len(), self.spec.nv)] {
+        for (what, got, expected) in [
+            ("qpos", qpos.len(), self.spec.nq),
+            ("qvel", qvel.len(), self.spec.nv),
+        ] {
             if got != expected {
-                return Err(EnvError::StateDim { env, what, expected, got });
+                return Err(EnvError::StateDim {
+                    env,
+                    what,
+                    expected,
+                    got,
+                });
             }
         }
         self.load_state(qpos, qvel);
@@ -377,7 +415,11 @@ impl Env {
     pub fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
         let (id, act_dim) = (self.spec.id, self.spec.act_dim);
         if action.len() != act_dim {
-            return Err(EnvError::ActionDim { env: id, expected: act_dim, got: action.len() });
+            return Err(EnvError::ActionDim {
+                env: id,
+                expected: act_dim,
+                got: action.len(),
+            });
         }
         for (i, a) in action.iter().enumerate() {
             // np.clip in float32, as Gymnasium's ClipAction does; NaN stays NaN.
@@ -398,14 +440,21 @@ impl Env {
 
         let d = &self.data;
         let (reward, terminated) = match id {
-            EnvId::HalfCheetahV5 => half_cheetah::reward(d, before, after, self.spec.dt, &self.action),
+            EnvId::HalfCheetahV5 => {
+                half_cheetah::reward(d, before, after, self.spec.dt, &self.action)
+            }
             EnvId::HopperV5 => hopper::reward(d, before, after, self.spec.dt, &self.action),
             EnvId::Walker2dV5 => walker2d::reward(d, before, after, self.spec.dt, &self.action),
             EnvId::AntV5 => ant::reward(d, before, after, self.spec.dt, &self.action),
         };
         self.elapsed_steps = self.elapsed_steps.saturating_add(1);
         let truncated = self.elapsed_steps >= self.spec.max_episode_steps;
-        Ok(Step { obs: self.observe(), reward, terminated, truncated })
+        Ok(Step {
+            obs: self.observe(),
+            reward,
+            terminated,
+            truncated,
+        })
     }
 
     /// The point whose velocity is rewarded: qpos[0] for the planar walkers,

@@ -17,7 +17,9 @@ use super::{EnvError, EnvId};
 /// Gymnasium's model XML for `id`.
 pub(super) fn model_xml(id: EnvId) -> &'static str {
     match id {
-        EnvId::HalfCheetahV5 => include_str!(concat!(env!("LVREP_GYM_ASSETS"), "/half_cheetah.xml")),
+        EnvId::HalfCheetahV5 => {
+            include_str!(concat!(env!("LVREP_GYM_ASSETS"), "/half_cheetah.xml"))
+        }
         EnvId::HopperV5 => include_str!(concat!(env!("LVREP_GYM_ASSETS"), "/hopper.xml")),
         EnvId::Walker2dV5 => include_str!(concat!(env!("LVREP_GYM_ASSETS"), "/walker2d_v5.xml")),
         EnvId::AntV5 => include_str!(concat!(env!("LVREP_GYM_ASSETS"), "/ant.xml")),
@@ -34,7 +36,9 @@ pub fn shared_model(id: EnvId) -> Result<Arc<MjModel>, EnvError> {
     install_log_handler();
     // A poisoned lock only means another thread panicked while loading; the
     // table itself is always in a valid state.
-    let mut models = MODELS.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    let mut models = MODELS
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
     if let Some(model) = &models[id.index()] {
         return Ok(Arc::clone(model));
     }
@@ -75,8 +79,12 @@ fn forward_to_tracing(message: &MjLogMessage) {
     let body = message.body().unwrap_or_default();
     match message.level() {
         MjtLogLevel::mjLOG_ERROR => tracing::error!(target: "mujoco", "{subject} {body}"),
-        MjtLogLevel::mjLOG_WARNING if !COMPILING.get() => tracing::warn!(target: "mujoco", "{subject} {body}"),
-        MjtLogLevel::mjLOG_WARNING | MjtLogLevel::mjLOG_INFO => tracing::debug!(target: "mujoco", "{subject} {body}"),
+        MjtLogLevel::mjLOG_WARNING if !COMPILING.get() => {
+            tracing::warn!(target: "mujoco", "{subject} {body}")
+        }
+        MjtLogLevel::mjLOG_WARNING | MjtLogLevel::mjLOG_INFO => {
+            tracing::debug!(target: "mujoco", "{subject} {body}")
+        }
         _ => tracing::trace!(target: "mujoco", "{subject} {body}"),
     }
 }

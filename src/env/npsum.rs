@@ -60,7 +60,9 @@ mod tests {
     /// The vector `a[i] = ((i * 7919) % 1000) * 1e-3 + 1e-9 * i`, built with
     /// the same IEEE operations as in Python.
     fn vector(n: usize) -> Vec<f64> {
-        (0..n).map(|i| ((i * 7919) % 1000) as f64 * 1e-3 + 1e-9 * i as f64).collect()
+        (0..n)
+            .map(|i| ((i * 7919) % 1000) as f64 * 1e-3 + 1e-9 * i as f64)
+            .collect()
     }
 
     /// `np.sum(a)` and `np.sum(a.astype(np.float32))` from NumPy 2.4.6, as bits.
@@ -84,7 +86,11 @@ mod tests {
         // The order matters for these inputs: a left-to-right sum misses.
         for n in [84, 1000] {
             let a = vector(n);
-            assert_ne!(a.iter().fold(0.0, |s, x| s + x), pairwise_sum_f64(&a), "n = {n}");
+            assert_ne!(
+                a.iter().fold(0.0, |s, x| s + x),
+                pairwise_sum_f64(&a),
+                "n = {n}"
+            );
         }
     }
 

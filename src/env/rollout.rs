@@ -80,7 +80,12 @@ where
 }
 
 /// One episode on `env`, which may have run others before.
-pub fn run_episode<P>(env: &mut Env, config: &RolloutConfig, episode: u64, policy: &P) -> Result<EpisodeResult, EnvError>
+pub fn run_episode<P>(
+    env: &mut Env,
+    config: &RolloutConfig,
+    episode: u64,
+    policy: &P,
+) -> Result<EpisodeResult, EnvError>
 where
     P: Fn(&[f64], &mut ChaCha8Rng) -> Vec<f32>,
 {

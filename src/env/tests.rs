@@ -9,7 +9,9 @@ use super::*;
 
 fn random_policy(obs: &[f64], rng: &mut ChaCha8Rng, act_dim: usize) -> Vec<f32> {
     let _ = obs;
-    (0..act_dim).map(|_| rng.random_range(-1.0f32..1.0)).collect()
+    (0..act_dim)
+        .map(|_| rng.random_range(-1.0f32..1.0))
+        .collect()
 }
 
 #[test]
@@ -27,7 +29,10 @@ fn unknown_id_is_bad_input_and_lists_the_known_ones() {
         assert!(err.is_bad_input(), "{err}");
         let msg = err.to_string();
         assert!(msg.contains(&format!("'{name}'")), "{msg}");
-        assert!(msg.contains("HalfCheetah-v5, Hopper-v5, Walker2d-v5, Ant-v5"), "{msg}");
+        assert!(
+            msg.contains("HalfCheetah-v5, Hopper-v5, Walker2d-v5, Ant-v5"),
+            "{msg}"
+        );
     }
 }
 
@@ -43,7 +48,11 @@ fn specs_match_gymnasium() {
     for (id, obs_dim, act_dim, nq, nv, dt) in want {
         let env = Env::new(id).unwrap();
         let s = env.spec();
-        assert_eq!((s.obs_dim, s.act_dim, s.nq, s.nv), (obs_dim, act_dim, nq, nv), "{id}");
+        assert_eq!(
+            (s.obs_dim, s.act_dim, s.nq, s.nv),
+            (obs_dim, act_dim, nq, nv),
+            "{id}"
+        );
         assert!((s.dt - dt).abs() < 1e-12, "{id}: dt {}", s.dt);
         assert_eq!(s.max_episode_steps, 1000);
         assert_eq!(s.action_low, vec![-1.0; act_dim], "{id}");
@@ -103,9 +112,14 @@ fn reset_noise_has_gymnasium_distributions() {
             };
             for (j, x) in coords.iter().enumerate() {
                 let (mean, var, kurtosis) = moments(x);
-                let ctx = format!("{id} {what}[{j}]: mean {mean:e} var {var:e} (want {want_var:e}) kurtosis {kurtosis}");
+                let ctx = format!(
+                    "{id} {what}[{j}]: mean {mean:e} var {var:e} (want {want_var:e}) kurtosis {kurtosis}"
+                );
                 // Standard errors for 4000 draws: mean sd/63, variance about 2.2 % (uniform) or 2.2 % (normal).
-                assert!(mean.abs() < 4.0 * (want_var / RESETS as f64).sqrt(), "{ctx}");
+                assert!(
+                    mean.abs() < 4.0 * (want_var / RESETS as f64).sqrt(),
+                    "{ctx}"
+                );
                 assert!((var / want_var - 1.0).abs() < 0.1, "{ctx}");
                 assert!((kurtosis - want_kurtosis).abs() < 0.35, "{ctx}");
                 if let Noise::Uniform(s) = noise {
@@ -125,8 +139,14 @@ fn reset_draws_depend_only_on_the_rng() {
     for _ in 0..20 {
         b.step(&[0.3; 8]).unwrap();
     }
-    assert_eq!(a.reset(&mut rng_for_episode(9, 3)), b.reset(&mut rng_for_episode(9, 3)));
-    assert_ne!(a.reset(&mut rng_for_episode(9, 3)), a.reset(&mut rng_for_episode(9, 4)));
+    assert_eq!(
+        a.reset(&mut rng_for_episode(9, 3)),
+        b.reset(&mut rng_for_episode(9, 3))
+    );
+    assert_ne!(
+        a.reset(&mut rng_for_episode(9, 3)),
+        a.reset(&mut rng_for_episode(9, 4))
+    );
 }
 
 #[test]
@@ -134,8 +154,12 @@ fn out_of_range_actions_are_clipped_first() {
     for id in EnvId::ALL {
         let mut env = Env::new(id).unwrap();
         let n = env.spec().act_dim;
-        let wild: Vec<f32> = (0..n).map(|i| if i % 2 == 0 { 7.5 } else { -3.0 }).collect();
-        let clipped: Vec<f32> = (0..n).map(|i| if i % 2 == 0 { 1.0 } else { -1.0 }).collect();
+        let wild: Vec<f32> = (0..n)
+            .map(|i| if i % 2 == 0 { 7.5 } else { -3.0 })
+            .collect();
+        let clipped: Vec<f32> = (0..n)
+            .map(|i| if i % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
         let start = env.reset(&mut rng_for_episode(3, 0));
         let (qpos, qvel) = (env.qpos().to_vec(), env.qvel().to_vec());
         let a = env.step(&wild).unwrap();
@@ -197,17 +221,47 @@ fn wrong_shapes_are_bad_input() {
     assert!(err.is_bad_input());
     assert!(err.to_string().contains("3"), "{err}");
     let err = env.set_state(&[0.0; 5], &[0.0; 6]).unwrap_err();
-    assert!(matches!(err, EnvError::StateDim { what: "qpos", expected: 6, got: 5, .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            EnvError::StateDim {
+                what: "qpos",
+                expected: 6,
+                got: 5,
+                ..
+            }
+        ),
+        "{err}"
+    );
     let err = env.set_state(&[0.0; 6], &[0.0; 7]).unwrap_err();
-    assert!(matches!(err, EnvError::StateDim { what: "qvel", expected: 6, got: 7, .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            EnvError::StateDim {
+                what: "qvel",
+                expected: 6,
+                got: 7,
+                ..
+            }
+        ),
+        "{err}"
+    );
     assert!(err.is_bad_input());
 }
 
 fn run(id: EnvId, episodes: std::ops::Range<u64>, threads: usize) -> Vec<EpisodeResult> {
-    let config = RolloutConfig { env: id, episodes, seed: 2024, record: true };
+    let config = RolloutConfig {
+        env: id,
+        episodes,
+        seed: 2024,
+        record: true,
+    };
     let act_dim = Env::new(id).unwrap().spec().act_dim;
     let policy = move |obs: &[f64], rng: &mut ChaCha8Rng| random_policy(obs, rng, act_dim);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
     pool.install(|| rollout(&config, &policy)).unwrap()
 }
 
@@ -217,7 +271,10 @@ fn rollouts_do_not_depend_on_the_thread_count() {
         let one = run(id, 0..12, 1);
         let two = run(id, 0..12, 2);
         assert_eq!(one, two, "{id}");
-        assert_eq!(one.iter().map(|r| r.episode).collect::<Vec<_>>(), (0..12).collect::<Vec<_>>());
+        assert_eq!(
+            one.iter().map(|r| r.episode).collect::<Vec<_>>(),
+            (0..12).collect::<Vec<_>>()
+        );
         // Different episodes are different draws.
         assert_ne!(one[0].ret, one[1].ret);
         // A shard of the run is the same episodes as in the whole run.
@@ -225,7 +282,10 @@ fn rollouts_do_not_depend_on_the_thread_count() {
         for r in &one {
             let t = r.trajectory.as_ref().unwrap();
             let n = r.length as usize;
-            assert_eq!((t.obs.len(), t.actions.len(), t.rewards.len()), ((n + 1) * t.obs_dim, n * t.act_dim, n));
+            assert_eq!(
+                (t.obs.len(), t.actions.len(), t.rewards.len()),
+                ((n + 1) * t.obs_dim, n * t.act_dim, n)
+            );
             assert_eq!(t.rewards.iter().sum::<f64>(), r.ret);
             assert!(r.terminated || r.truncated);
             assert_eq!(r.truncated, r.length == 1000);
@@ -249,7 +309,22 @@ fn a_trajectory_replays_from_its_reset_state() {
 
 #[test]
 fn a_bad_policy_stops_the_rollout_with_bad_input() {
-    let config = RolloutConfig { env: EnvId::HopperV5, episodes: 0..4, seed: 0, record: false };
+    let config = RolloutConfig {
+        env: EnvId::HopperV5,
+        episodes: 0..4,
+        seed: 0,
+        record: false,
+    };
     let err = rollout(&config, &|_: &[f64], _: &mut ChaCha8Rng| vec![0.0f32; 5]).unwrap_err();
-    assert!(matches!(err, EnvError::ActionDim { expected: 3, got: 5, .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            EnvError::ActionDim {
+                expected: 3,
+                got: 5,
+                ..
+            }
+        ),
+        "{err}"
+    );
 }

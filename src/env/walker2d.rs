@@ -9,7 +9,10 @@
 use super::{Data, Noise, Position, ResetNoise, ctrl_cost};
 
 pub(super) const FRAME_SKIP: usize = 4;
-pub(super) const RESET_NOISE: ResetNoise = ResetNoise { qpos: Noise::Uniform(0.005), qvel: Noise::Uniform(0.005) };
+pub(super) const RESET_NOISE: ResetNoise = ResetNoise {
+    qpos: Noise::Uniform(0.005),
+    qvel: Noise::Uniform(0.005),
+};
 const FORWARD_REWARD_WEIGHT: f64 = 1.0;
 const CTRL_COST_WEIGHT: f32 = 0.001f64 as f32;
 const HEALTHY_REWARD: f64 = 1.0;
@@ -24,7 +27,11 @@ pub(super) fn obs_dim(nq: usize, nv: usize) -> usize {
 
 pub(super) fn observe(d: &Data, obs: &mut Vec<f64>) {
     obs.extend_from_slice(&d.qpos()[1..]);
-    obs.extend(d.qvel().iter().map(|v| v.clamp(-VELOCITY_CLIP, VELOCITY_CLIP)));
+    obs.extend(
+        d.qvel()
+            .iter()
+            .map(|v| v.clamp(-VELOCITY_CLIP, VELOCITY_CLIP)),
+    );
 }
 
 fn is_healthy(d: &Data) -> bool {
@@ -34,11 +41,20 @@ fn is_healthy(d: &Data) -> bool {
 }
 
 /// `(reward, terminated)` after a step from `before` to `after`.
-pub(super) fn reward(d: &Data, before: Position, after: Position, dt: f64, action: &[f32]) -> (f64, bool) {
+pub(super) fn reward(
+    d: &Data,
+    before: Position,
+    after: Position,
+    dt: f64,
+    action: &[f32],
+) -> (f64, bool) {
     let x_velocity = (after[0] - before[0]) / dt;
     let forward_reward = FORWARD_REWARD_WEIGHT * x_velocity;
     let healthy = is_healthy(d);
     let healthy_reward = if healthy { HEALTHY_REWARD } else { 0.0 };
     let ctrl = ctrl_cost(CTRL_COST_WEIGHT, action);
-    ((forward_reward + healthy_reward) - f64::from(ctrl), !healthy)
+    (
+        (forward_reward + healthy_reward) - f64::from(ctrl),
+        !healthy,
+    )
 }

@@ -4,6 +4,7 @@ Reads one JSON request on stdin and prints one JSON answer on stdout.
 
 Request:
     {"env": "Hopper-v5",
+     "rewards_only": false,                            # optional: leave out obs
      "segments": [{"qpos": [...], "qvel": [...],      # state to start from
                    "actions": [[...], ...]}, ...]}     # float32 rows, as hex
 
@@ -40,6 +41,7 @@ def floats(xs, dtype):
 def main():
     req = json.load(sys.stdin)
     env = ClipAction(gym.make(req["env"]))
+    with_obs = not req.get("rewards_only", False)
     out = []
     for seg in req["segments"]:
         env.reset(seed=0)
@@ -53,14 +55,10 @@ def main():
             # float32 values, exactly as the Rust side feeds them.
             action = floats(row, np.float32)
             obs, reward, terminated, truncated, _ = env.step(action)
-            steps.append(
-                {
-                    "obs": hexes(obs),
-                    "reward": float(reward).hex(),
-                    "terminated": bool(terminated),
-                    "truncated": bool(truncated),
-                }
-            )
+            step = {"reward": float(reward).hex(), "terminated": bool(terminated), "truncated": bool(truncated)}
+            if with_obs:
+                step["obs"] = hexes(obs)
+            steps.append(step)
         out.append({"obs0": hexes(obs0), "steps": steps})
     versions = {"gymnasium": gym.__version__, "mujoco": mujoco.__version__, "numpy": np.__version__}
     json.dump({"segments": out, "versions": versions}, sys.stdout)
