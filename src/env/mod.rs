@@ -21,7 +21,7 @@
 //!   drawn from a caller-supplied RNG, so the noise values (not their
 //!   distribution) differ from NumPy's generator.
 //!
-//! ```no_run
+//! ```
 //! use lvrep::env::{Env, EnvId, rng_for_episode};
 //! let id: EnvId = "Hopper-v5".parse()?;
 //! let mut env = Env::new(id)?;
