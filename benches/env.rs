@@ -9,7 +9,7 @@
 //! Writes `reports/bench/env.json` with the ratios against the aims: ≥ 1.5×
 //! Gymnasium on one thread, within 10 % of the bare loop, ≥ 1.8× from 1 to 2
 //! threads. `LVREP_BENCH_ENV_STEPS` sets the steps per measurement (default
-//! 20,000); each timing is the best of 3 interleaved rounds.
+//! 20,000); each timing is the best of 5 interleaved rounds.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -22,7 +22,7 @@ use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use serde_json::{Value, json};
 
-const REPEATS: usize = 3;
+const REPEATS: usize = 5;
 const SEED: u64 = 1;
 
 fn python() -> PathBuf {

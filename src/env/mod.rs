@@ -467,6 +467,18 @@ impl Env {
     }
 }
 
+impl fmt::Debug for Env {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        // The model and mjData are large C structs; the state is what matters.
+        f.debug_struct("Env")
+            .field("id", &self.spec.id)
+            .field("elapsed_steps", &self.elapsed_steps)
+            .field("qpos", &self.qpos())
+            .field("qvel", &self.qvel())
+            .finish_non_exhaustive()
+    }
+}
+
 /// `data` as the per-environment modules see it.
 type Data = MjData<Arc<MjModel>>;
 
