@@ -7,8 +7,10 @@ pub mod cli;
 pub mod dataset;
 pub mod io;
 pub mod pipeline;
+pub mod policy;
 pub mod progress;
 pub mod report;
+pub mod sim;
 pub mod stages;
 
 /// The lvrep version recorded in datasets and cache keys.

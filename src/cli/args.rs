@@ -51,6 +51,10 @@ pub enum Command {
     Inspect(InspectArgs),
     /// Run the stages a pipeline file names, reusing cached outputs.
     Run(RunArgs),
+    /// Run a policy in a MuJoCo environment and log every step as MCAP (for `ingest`).
+    Collect(CollectArgs),
+    /// Measure a policy's return and D4RL normalised score in a MuJoCo environment.
+    Evaluate(EvaluateArgs),
 }
 
 #[derive(Debug, Args)]
@@ -97,4 +101,54 @@ pub struct RunArgs {
     /// Where the report goes (default: reports/<pipeline name>).
     #[arg(long)]
     pub report_dir: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct CollectArgs {
+    /// The environment: HalfCheetah-v5, Hopper-v5, Walker2d-v5, Ant-v5.
+    #[arg(long)]
+    pub env: String,
+    /// `random` (uniform in the action box) or a policy directory (config.json + actor.safetensors).
+    #[arg(long)]
+    pub policy: String,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 10)]
+    pub episodes: u64,
+    /// Root seed: episode i runs on seed + i.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Std of Gaussian noise added to the policy's action, in [-1, 1] action units.
+    #[arg(long, default_value_t = 0.0)]
+    pub noise: f32,
+    /// Sample actions from the policy's Gaussian instead of taking tanh(mean).
+    #[arg(long)]
+    pub stochastic: bool,
+    /// Message encoding: json, protobuf or cdr.
+    #[arg(long, default_value = "json")]
+    pub encoding: String,
+    /// The MCAP file to write.
+    #[arg(short, long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct EvaluateArgs {
+    /// `random` or a policy directory (config.json + actor.safetensors).
+    #[arg(long)]
+    pub policy: String,
+    /// The environment: HalfCheetah-v5, Hopper-v5, Walker2d-v5, Ant-v5.
+    #[arg(long)]
+    pub env: String,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 10)]
+    pub episodes: u64,
+    /// Root seed: episode i runs on seed + i.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Where to write evaluate.json.
+    #[arg(short, long, default_value = "evaluate.json")]
+    pub out: PathBuf,
+    /// Rerun even if the cache holds this evaluation.
+    #[arg(long)]
+    pub force: bool,
 }

@@ -8,7 +8,9 @@ use crate::dataset::inspect::{Inspection, Stats};
 use crate::dataset::{DropCounts, ReadOptions};
 use anyhow::{Context as _, Result};
 
-use super::args::{Cli, Command, Global, IngestArgs, InspectArgs, RunArgs};
+use super::args::{
+    Cli, CollectArgs, Command, EvaluateArgs, Global, IngestArgs, InspectArgs, RunArgs,
+};
 use super::progress::Bars;
 
 /// A usage mistake the CLI itself finds (exit code 1).
@@ -23,6 +25,8 @@ pub fn dispatch(cli: Cli) -> Result<()> {
         Command::Ingest(a) => ingest(&g, &bars, a),
         Command::Inspect(a) => inspect(&g, a),
         Command::Run(a) => run(&g, &bars, a),
+        Command::Collect(a) => collect(&g, &bars, a),
+        Command::Evaluate(a) => evaluate(&g, &bars, a),
     }
 }
 
@@ -211,4 +215,126 @@ fn run(g: &Global, bars: &Bars, a: RunArgs) -> Result<()> {
         println!("report: {}", report.display());
     }
     Ok(())
+}
+
+fn collect(g: &Global, bars: &Bars, a: CollectArgs) -> Result<()> {
+    use crate::sim::collect::CollectSpec;
+    let spec = CollectSpec {
+        env: a.env.parse().map_err(|e| UsageError(format!("--env: {e}")))?,
+        policy: a.policy.parse().map_err(UsageError)?,
+        episodes: a.episodes,
+        seed: a.seed,
+        sampling: crate::policy::Sampling {
+            stochastic: a.stochastic,
+            noise: a.noise,
+        },
+        encoding: a.encoding.parse().map_err(UsageError)?,
+    };
+    let r = crate::sim::collect::collect(&spec, &a.out, bars)?;
+    if g.json {
+        println!("{}", serde_json::json!({"type": "collect", "report": r}));
+        return Ok(());
+    }
+    println!(
+        "wrote {}: {} steps in {} episodes of {} ({}, {}), seed {}",
+        r.out, r.steps, r.episodes, r.env, r.policy, r.encoding, r.seed
+    );
+    println!(
+        "return {:.2} ± {:.2} (min {:.2}, max {:.2}); mean length {:.1}; {} of {} terminated",
+        r.ret.mean, r.ret.std, r.ret.min, r.ret.max, r.length_mean, r.terminated, r.episodes
+    );
+    Ok(())
+}
+
+/// `lvrep evaluate`: the `evaluate` stage run through the cache on its own,
+/// then `evaluate.json` copied to `--out`.
+fn evaluate(g: &Global, bars: &Bars, a: EvaluateArgs) -> Result<()> {
+    use crate::stages::evaluate::{EvaluateConfig, EvaluateStage, PolicyRef, REPORT_FILE};
+    let config = EvaluateConfig {
+        env: a.env,
+        policy: PolicyRef::Named(a.policy.clone()),
+        episodes: a.episodes,
+        seed: Some(a.seed),
+    };
+    let stage = EvaluateStage::new("evaluate", &config, a.seed)?;
+    let cache = crate::cache::Cache::open(&g.cache_dir)
+        .with_context(|| format!("opening the cache {}", g.cache_dir.display()))?;
+    let root = std::env::current_dir().context("reading the working directory")?;
+    let job = crate::pipeline::StageJob {
+        pipeline: "evaluate",
+        name: "evaluate",
+        stage: &stage,
+        root: &root,
+        force: a.force,
+        explain: false,
+    };
+    let outcome = crate::pipeline::run_stage(&cache, &job, &[], bars, &mut |_| {})?;
+    let from = outcome.dir.join(REPORT_FILE);
+    copy_atomic(&from, &a.out)?;
+    let r = &outcome.summary;
+    if g.json {
+        println!(
+            "{}",
+            serde_json::json!({"type": "evaluate", "result": r, "policy_path": a.policy,
+                "out": a.out, "reused": outcome.reused, "key": outcome.key})
+        );
+        return Ok(());
+    }
+    print!("{}", evaluation_text(r, &a.policy));
+    let note = if outcome.reused { " (cached)" } else { "" };
+    println!("wrote {}{note}", a.out.display());
+    Ok(())
+}
+
+/// Copies `from` to `to` through a temporary file beside `to`.
+fn copy_atomic(from: &Path, to: &Path) -> Result<()> {
+    let dir = match to.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let tmp = tempfile::NamedTempFile::new_in(dir)
+        .with_context(|| format!("writing into {}", dir.display()))?;
+    std::fs::copy(from, tmp.path()).with_context(|| format!("copying {}", from.display()))?;
+    tmp.persist(to)
+        .with_context(|| format!("writing {}", to.display()))?;
+    Ok(())
+}
+
+/// The human form of an `evaluate.json` (also used in reports).
+pub fn evaluation_text(r: &serde_json::Value, policy: &str) -> String {
+    let f = |path: &[&str]| {
+        path.iter()
+            .try_fold(r, |v, k| v.get(k))
+            .and_then(serde_json::Value::as_f64)
+            .map_or("-".to_string(), |x| format!("{x:.2}"))
+    };
+    let hash = r["policy_hash"]
+        .as_str()
+        .map(|h| format!(" (sha256 {})", &h[..12.min(h.len())]))
+        .unwrap_or_default();
+    let mut s = format!(
+        "{}: policy {policy}{hash}, {} episodes, seed {}\n",
+        r["env"].as_str().unwrap_or("-"),
+        r["episodes"],
+        r["seed"]
+    );
+    s += &format!(
+        "return {} ± {} (min {}, max {}); mean length {}; {} of {} terminated\n",
+        f(&["return", "mean"]),
+        f(&["return", "std"]),
+        f(&["return", "min"]),
+        f(&["return", "max"]),
+        f(&["length_mean"]),
+        r["terminated"],
+        r["episodes"]
+    );
+    if r["normalized_score"].is_object() {
+        s += &format!(
+            "D4RL normalised score {} ± {}\n",
+            f(&["normalized_score", "mean"]),
+            f(&["normalized_score", "std"])
+        );
+    }
+    s
 }

@@ -7,6 +7,7 @@ pub mod align;
 pub mod d4rl;
 pub mod ingest;
 pub mod inspect;
+pub mod mcap_log;
 pub mod mcap_transition;
 pub mod minari;
 pub mod parquet;

@@ -3,9 +3,11 @@
 //! knows nothing of reinforcement learning; `dataset` gives them meaning.
 
 pub mod cdr;
+pub mod cdr_write;
 pub mod hdf5;
 pub mod json;
 pub mod mcap;
+pub mod mcap_write;
 pub mod parquet;
 pub mod protobuf;
 pub mod ros2msg;

@@ -1,6 +1,8 @@
 //! Reports: what a pipeline run concludes, as Markdown (`report.md`) beside
 //! machine-readable `metrics.json`, in `reports/<pipeline>/`.
 
+pub mod plot;
+
 use std::path::{Path, PathBuf};
 
 use serde_json::Value as Json;
@@ -90,6 +92,58 @@ fn ingest_section(s: &Json) -> String {
     md
 }
 
+fn evaluate_section(s: &Json) -> String {
+    let f = |path: &[&str]| num(s, path).map_or("-".into(), |x| format!("{x:.2}"));
+    let mut md = format!(
+        "{} episodes of {} (seed {}), policy {}{}.\n\n",
+        s.get("episodes").cloned().unwrap_or(Json::Null),
+        s.get("env").and_then(Json::as_str).unwrap_or("-"),
+        s.get("seed").cloned().unwrap_or(Json::Null),
+        s.get("policy").and_then(Json::as_str).unwrap_or("-"),
+        s.get("policy_hash")
+            .and_then(Json::as_str)
+            .map(|h| format!(" `{}`", &h[..12.min(h.len())]))
+            .unwrap_or_default(),
+    );
+    md += "| return mean | std | min | max | mean length | terminated | D4RL score |\n|---|---|---|---|---|---|---|\n";
+    let score = if s.get("normalized_score").is_some_and(Json::is_object) {
+        format!(
+            "{} ± {}",
+            f(&["normalized_score", "mean"]),
+            f(&["normalized_score", "std"])
+        )
+    } else {
+        "-".into()
+    };
+    md += &format!(
+        "| {} | {} | {} | {} | {} | {} | {} |\n\n",
+        f(&["return", "mean"]),
+        f(&["return", "std"]),
+        f(&["return", "min"]),
+        f(&["return", "max"]),
+        f(&["length_mean"]),
+        s.get("terminated").cloned().unwrap_or(Json::Null),
+        score
+    );
+    md
+}
+
+/// Copies a stage's plot into the report directory as `<stage>-<file>` and
+/// returns the Markdown that shows it; nothing when the stage made none.
+fn plot(dir: &Path, o: &StageOutcome, file: &str, alt: &str) -> Result<String, Error> {
+    let from = o.dir.join(file);
+    if !from.is_file() {
+        return Ok(String::new());
+    }
+    let name = format!("{}-{file}", o.name);
+    let bytes = std::fs::read(&from).map_err(|source| Error::Io {
+        path: from.clone(),
+        source,
+    })?;
+    write_atomic(&dir.join(&name), &String::from_utf8_lossy(&bytes))?;
+    Ok(format!("![{alt}]({name})\n\n"))
+}
+
 /// Writes `report.md` and `metrics.json` for a pipeline run into `dir`;
 /// returns the Markdown file's path.
 pub fn write_pipeline_report(
@@ -123,6 +177,9 @@ pub fn write_pipeline_report(
         md += &format!("## {} ({})\n\n", o.name, o.kind);
         md += &match o.kind.as_str() {
             "ingest" => ingest_section(&o.summary),
+            "evaluate" => {
+                evaluate_section(&o.summary) + &plot(dir, o, "returns.svg", "return histogram")?
+            }
             _ => format!(
                 "```json\n{}\n```\n\n",
                 serde_json::to_string_pretty(&o.summary).unwrap_or_default()

@@ -16,6 +16,10 @@ pub enum Error {
     Dataset(#[from] crate::dataset::Error),
     #[error(transparent)]
     Io(#[from] crate::io::Error),
+    #[error(transparent)]
+    Policy(#[from] crate::policy::Error),
+    #[error(transparent)]
+    Sim(#[from] crate::sim::Error),
     /// The stage's config is wrong (unknown key, bad value).
     #[error("stage `{stage}`: {msg}")]
     Config { stage: String, msg: String },
@@ -29,6 +33,8 @@ impl Error {
         match self {
             Error::Dataset(e) => e.is_bad_input(),
             Error::Io(e) => e.is_bad_input(),
+            Error::Policy(e) => e.is_bad_input(),
+            Error::Sim(e) => e.is_bad_input(),
             Error::Config { .. } | Error::Missing { .. } => true,
         }
     }
@@ -65,6 +71,7 @@ pub trait Stage: Send + Sync {
     fn run(&self, ctx: &Context<'_>) -> Result<serde_json::Value, Error>;
 }
 
+pub mod evaluate;
 pub mod ingest;
 
 /// Builds a stage of the given kind from its pipeline table: the factory
@@ -79,9 +86,12 @@ pub fn build(
         "ingest" => Ok(Box::new(ingest::IngestStage::from_toml(
             name, table, &env.root,
         )?)),
+        "evaluate" => Ok(Box::new(evaluate::EvaluateStage::from_toml(
+            name, table, env.seed,
+        )?)),
         other => Err(Error::Config {
             stage: name.to_string(),
-            msg: format!("unknown stage kind `{other}` (ingest)"),
+            msg: format!("unknown stage kind `{other}` (ingest, evaluate)"),
         }),
     }
 }
