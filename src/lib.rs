@@ -5,6 +5,7 @@
 pub mod cache;
 pub mod cli;
 pub mod dataset;
+pub mod env;
 pub mod io;
 pub mod pipeline;
 pub mod policy;
