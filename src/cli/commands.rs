@@ -220,7 +220,10 @@ fn run(g: &Global, bars: &Bars, a: RunArgs) -> Result<()> {
 fn collect(g: &Global, bars: &Bars, a: CollectArgs) -> Result<()> {
     use crate::sim::collect::CollectSpec;
     let spec = CollectSpec {
-        env: a.env.parse().map_err(|e| UsageError(format!("--env: {e}")))?,
+        env: a
+            .env
+            .parse()
+            .map_err(|e| UsageError(format!("--env: {e}")))?,
         policy: a.policy.parse().map_err(UsageError)?,
         episodes: a.episodes,
         seed: a.seed,
@@ -250,13 +253,21 @@ fn collect(g: &Global, bars: &Bars, a: CollectArgs) -> Result<()> {
 /// then `evaluate.json` copied to `--out`.
 fn evaluate(g: &Global, bars: &Bars, a: EvaluateArgs) -> Result<()> {
     use crate::stages::evaluate::{EvaluateConfig, EvaluateStage, PolicyRef, REPORT_FILE};
+    let env: crate::env::EnvId = a
+        .env
+        .parse()
+        .map_err(|e| UsageError(format!("--env: {e}")))?;
     let config = EvaluateConfig {
-        env: a.env,
+        env: env.to_string(),
         policy: PolicyRef::Named(a.policy.clone()),
         episodes: a.episodes,
         seed: Some(a.seed),
     };
     let stage = EvaluateStage::new("evaluate", &config, a.seed)?;
+    // Plan, then run: a missing, corrupt or mismatched policy is reported
+    // as itself before the cache hashes its files.
+    let source: crate::policy::PolicySource = a.policy.parse().map_err(UsageError)?;
+    crate::policy::Policy::load(&source, &crate::sim::target(&crate::sim::env_spec(env)?))?;
     let cache = crate::cache::Cache::open(&g.cache_dir)
         .with_context(|| format!("opening the cache {}", g.cache_dir.display()))?;
     let root = std::env::current_dir().context("reading the working directory")?;
@@ -268,7 +279,13 @@ fn evaluate(g: &Global, bars: &Bars, a: EvaluateArgs) -> Result<()> {
         force: a.force,
         explain: false,
     };
-    let outcome = crate::pipeline::run_stage(&cache, &job, &[], bars, &mut |_| {})?;
+    // The stage's own error, without the `stage `evaluate`:` the runner
+    // prefixes (there is no pipeline here to name a stage of).
+    let outcome =
+        crate::pipeline::run_stage(&cache, &job, &[], bars, &mut |_| {}).map_err(|e| match e {
+            crate::pipeline::Error::Run { source, .. } => anyhow::Error::from(source),
+            other => anyhow::Error::from(other),
+        })?;
     let from = outcome.dir.join(REPORT_FILE);
     copy_atomic(&from, &a.out)?;
     let r = &outcome.summary;

@@ -465,7 +465,11 @@ pub fn read_metadata(path: &Path) -> Result<Option<BTreeMap<String, String>>> {
     let Ok(Some(summary)) = mcap::Summary::read(&bytes) else {
         return Ok(None);
     };
-    for index in summary.metadata_indexes.iter().filter(|i| i.name == METADATA_NAME) {
+    for index in summary
+        .metadata_indexes
+        .iter()
+        .filter(|i| i.name == METADATA_NAME)
+    {
         let m = mcap::read::metadata(&bytes, index)
             .map_err(|e| Error::invalid(path, format!("metadata record {METADATA_NAME}: {e}")))?;
         return Ok(Some(m.metadata));
@@ -511,7 +515,10 @@ mod tests {
         assert_eq!(ros2, fixture_schema("transition-ros2.mcap"));
         let (json, _) = schemas(Encoding::Json);
         let theirs = fixture_schema("transition-json-zstd.mcap");
-        assert_eq!((&json.name, &json.encoding), (&theirs.name, &theirs.encoding));
+        assert_eq!(
+            (&json.name, &json.encoding),
+            (&theirs.name, &theirs.encoding)
+        );
         let a: serde_json::Value = serde_json::from_slice(&json.data).unwrap();
         let b: serde_json::Value = serde_json::from_slice(&theirs.data).unwrap();
         assert_eq!(a, b);
@@ -575,14 +582,39 @@ mod tests {
                 assert_eq!(d.log_time, step * 8, "{enc}");
                 if d.topic == 0 {
                     assert_eq!(f32s(v, "obs"), obs, "{enc}");
-                    assert_eq!(f32s(v, "next_obs").iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
-                        next.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), "{enc}");
+                    assert_eq!(
+                        f32s(v, "next_obs")
+                            .iter()
+                            .map(|x| x.to_bits())
+                            .collect::<Vec<_>>(),
+                        next.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                        "{enc}"
+                    );
                     assert_eq!(f32s(v, "action"), [0.5, -1.0]);
-                    assert_eq!(v.get_path("reward").and_then(|r| r.as_f64()), Some(f64::from(0.7f32)), "{enc}");
-                    assert_eq!(v.get_path("terminated").and_then(|r| r.as_bool()), Some(step == 2), "{enc}");
+                    // JSON carries float32's shortest decimal: exact once read as float32.
+                    assert_eq!(
+                        v.get_path("reward")
+                            .and_then(|r| r.as_f64())
+                            .map(|r| r as f32),
+                        Some(0.7f32),
+                        "{enc}"
+                    );
+                    assert_eq!(
+                        v.get_path("terminated").and_then(|r| r.as_bool()),
+                        Some(step == 2),
+                        "{enc}"
+                    );
                 } else {
-                    assert_eq!(v.get_path("qpos").unwrap().to_f64_vec().unwrap(), qpos, "{enc}");
-                    assert_eq!(v.get_path("qvel").unwrap().to_f64_vec().unwrap(), qvel, "{enc}");
+                    assert_eq!(
+                        v.get_path("qpos").unwrap().to_f64_vec().unwrap(),
+                        qpos,
+                        "{enc}"
+                    );
+                    assert_eq!(
+                        v.get_path("qvel").unwrap().to_f64_vec().unwrap(),
+                        qvel,
+                        "{enc}"
+                    );
                 }
             }
         }
@@ -591,7 +623,15 @@ mod tests {
     #[test]
     fn encodings_parse_and_files_without_the_record_have_none() {
         assert_eq!("cdr".parse::<Encoding>(), Ok(Encoding::Cdr));
-        assert!("ros".parse::<Encoding>().unwrap_err().contains("json, protobuf, cdr"));
-        assert_eq!(read_metadata(&fixture("transition-protobuf.mcap")).unwrap(), None);
+        assert!(
+            "ros"
+                .parse::<Encoding>()
+                .unwrap_err()
+                .contains("json, protobuf, cdr")
+        );
+        assert_eq!(
+            read_metadata(&fixture("transition-protobuf.mcap")).unwrap(),
+            None
+        );
     }
 }

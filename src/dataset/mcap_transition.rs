@@ -2,7 +2,8 @@
 //! (`/lvrep/transition` unless told otherwise), with fields `episode`,
 //! `step`, `obs`, `action`, `reward`, `next_obs`, `terminated`,
 //! `truncated`, in any of the message encodings `io::mcap` decodes. This is
-//! what `lvrep collect` writes.
+//! what `lvrep collect` writes ([`super::mcap_log`]); the environment id is
+//! taken from its `lvrep.collect` metadata record when the file has one.
 
 use std::collections::HashSet;
 use std::path::Path;
@@ -103,10 +104,16 @@ pub fn read(path: &Path, opts: &ReadOptions, progress: &dyn Progress) -> Result<
     if dims.is_none() {
         return Err(Error::input(path, format!("topic {topic} has no messages")));
     }
+    // A log `lvrep collect` wrote names its environment in its metadata
+    // record; a log without one (or with an unreadable summary) names none.
+    let env = super::mcap_log::read_metadata(path)
+        .ok()
+        .flatten()
+        .and_then(|m| m.get("env").cloned());
     Ok(Ingested {
         transitions: t,
         dropped,
         format: "mcap",
-        env: None,
+        env,
     })
 }

@@ -145,17 +145,29 @@ mod tests {
         // header(4) bool(1) pad(3) count(4) xs(16) tag(1) pad(7) y(8)
         // len(4) "hé\0"(4) count(4) pad(4) t(8) n(4) r(4)
         assert_eq!(&bytes[..4], &HEADER_LE);
-        assert_eq!(bytes.len(), 4 + 1 + 3 + 4 + 16 + 1 + 7 + 8 + 4 + 4 + 4 + 4 + 8 + 4 + 4);
+        assert_eq!(
+            bytes.len(),
+            4 + 1 + 3 + 4 + 16 + 1 + 7 + 8 + 4 + 4 + 4 + 4 + 8 + 4 + 4
+        );
         let v = dec.decode(&bytes).unwrap();
         assert_eq!(v.get_path("flag").and_then(Value::as_bool), Some(true));
         assert_eq!(floats(&v, "xs"), [1.5, -2.25e300]);
         assert_eq!(v.get_path("tag").and_then(Value::as_u64), Some(7));
-        assert_eq!(v.get_path("y").and_then(Value::as_f64), Some(f64::MIN_POSITIVE));
+        assert_eq!(
+            v.get_path("y").and_then(Value::as_f64),
+            Some(f64::MIN_POSITIVE)
+        );
         assert_eq!(v.get_path("name").and_then(Value::as_str), Some("hé"));
         assert!(floats(&v, "empty").is_empty());
         assert_eq!(v.get_path("t").and_then(Value::as_f64), Some(-5.0));
-        assert_eq!(v.get_path("n").and_then(Value::as_u64), Some(u64::from(u32::MAX)));
-        assert_eq!(v.get_path("r").and_then(Value::as_f64), Some(f64::from(0.1f32)));
+        assert_eq!(
+            v.get_path("n").and_then(Value::as_u64),
+            Some(u64::from(u32::MAX))
+        );
+        assert_eq!(
+            v.get_path("r").and_then(Value::as_f64),
+            Some(f64::from(0.1f32))
+        );
     }
 
     #[test]

@@ -160,8 +160,13 @@ mod tests {
                 .unwrap();
             for i in 0..5000u32 {
                 let data = format!(r#"{{"i":{i},"x":[{}.5]}}"#, i * 3);
-                w.write(if i % 2 == 0 { a } else { b }, i, u64::from(i) * 10, data.as_bytes())
-                    .unwrap();
+                w.write(
+                    if i % 2 == 0 { a } else { b },
+                    i,
+                    u64::from(i) * 10,
+                    data.as_bytes(),
+                )
+                .unwrap();
             }
             w.finish().unwrap()
         };

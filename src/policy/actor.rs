@@ -8,9 +8,9 @@
 //! bounds of the SAC reference implementations (rlkit, CleanRL, CORL), so
 //! a sampled action never uses a degenerate or exploding scale.
 
+use faer::col::{ColMut, ColRef};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, Par};
-use faer::col::{ColMut, ColRef};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
@@ -215,13 +215,15 @@ mod tests {
     /// A 2-in, 2-hidden, 1-out actor with weights small enough to follow by
     /// hand.
     fn hand_made(activation: Activation) -> Actor {
-        let mut config =
-            PolicyConfig::new(2, vec![2], activation, vec![-2.0], vec![4.0]);
+        let mut config = PolicyConfig::new(2, vec![2], activation, vec![-2.0], vec![4.0]);
         config.obs_mean = vec![1.0, 0.0];
         config.obs_std = vec![2.0, 0.5];
         let t = |shape: Vec<usize>, data: Vec<f32>| Tensor { shape, data };
         let tensors = Tensors::from([
-            ("trunk.0.weight".into(), t(vec![2, 2], vec![1.0, 2.0, -1.0, 0.5])),
+            (
+                "trunk.0.weight".into(),
+                t(vec![2, 2], vec![1.0, 2.0, -1.0, 0.5]),
+            ),
             ("trunk.0.bias".into(), t(vec![2], vec![0.0, -3.0])),
             ("mean.weight".into(), t(vec![1, 2], vec![0.5, -0.25])),
             ("mean.bias".into(), t(vec![1], vec![0.125])),

@@ -126,7 +126,10 @@ impl PolicyConfig {
             ));
         }
         if self.kind != KIND {
-            return Err(format!("kind `{}` is not supported (only `{KIND}`)", self.kind));
+            return Err(format!(
+                "kind `{}` is not supported (only `{KIND}`)",
+                self.kind
+            ));
         }
         if self.obs_dim == 0 || self.act_dim == 0 {
             return Err("obs_dim and act_dim must be positive".into());
@@ -246,7 +249,10 @@ pub fn parse_config(path: &Path, bytes: &[u8]) -> Result<PolicyConfig, Error> {
     // about its version rather than about a field this lvrep does not know.
     let raw: serde_json::Value =
         serde_json::from_slice(bytes).map_err(|e| bad(format!("not valid JSON: {e}")))?;
-    match raw.get("format_version").and_then(serde_json::Value::as_u64) {
+    match raw
+        .get("format_version")
+        .and_then(serde_json::Value::as_u64)
+    {
         Some(v) if v == u64::from(FORMAT_VERSION) => {}
         Some(v) => {
             return Err(bad(format!(
@@ -272,7 +278,10 @@ pub fn decode_weights(path: &Path, bytes: &[u8], config: &PolicyConfig) -> Resul
     let expected = config.tensor_shapes();
     let mut names: Vec<&str> = st.names();
     names.sort_unstable();
-    if let Some(extra) = names.iter().find(|n| !expected.iter().any(|(e, _)| e == *n)) {
+    if let Some(extra) = names
+        .iter()
+        .find(|n| !expected.iter().any(|(e, _)| e == *n))
+    {
         return Err(bad(format!(
             "unexpected tensor `{extra}` (a {KIND} with hidden {:?} has {})",
             config.hidden,
@@ -476,9 +485,15 @@ mod tests {
             (Box::new(|c| c.format_version = 2), "format_version 2"),
             (Box::new(|c| c.kind = "mlp".into()), "kind `mlp`"),
             (Box::new(|c| c.obs_std[1] = 0.0), "obs_std[1]"),
-            (Box::new(|c| c.obs_mean.pop().map(drop).unwrap_or(())), "obs_mean has 2 values"),
+            (
+                Box::new(|c| c.obs_mean.pop().map(drop).unwrap_or(())),
+                "obs_mean has 2 values",
+            ),
             (Box::new(|c| c.action_low[0] = 1.0), "action_low[0]"),
-            (Box::new(|c| c.action_high[1] = f32::NAN), "action_high[1] is not finite"),
+            (
+                Box::new(|c| c.action_high[1] = f32::NAN),
+                "action_high[1] is not finite",
+            ),
             (Box::new(|c| c.hidden = vec![0]), "hidden[0] is 0"),
         ];
         for (edit, want) in cases {
@@ -493,11 +508,21 @@ mod tests {
     fn parse_reads_the_version_before_anything_else() {
         let p = Path::new("p/config.json");
         let err = parse_config(p, br#"{"format_version": 7, "new_field": 1}"#).unwrap_err();
-        assert!(err.to_string().contains("format_version 7 is not supported"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("format_version 7 is not supported"),
+            "{err}"
+        );
         let err = parse_config(p, br#"{"kind": "x"}"#).unwrap_err();
-        assert!(err.to_string().contains("no integer `format_version`"), "{err}");
+        assert!(
+            err.to_string().contains("no integer `format_version`"),
+            "{err}"
+        );
         let err = parse_config(p, b"{").unwrap_err();
-        assert!(err.to_string().starts_with("p/config.json: not valid JSON"), "{err}");
+        assert!(
+            err.to_string().starts_with("p/config.json: not valid JSON"),
+            "{err}"
+        );
         let (config, _) = tiny();
         let mut v = serde_json::to_value(&config).unwrap();
         v["hiden"] = serde_json::json!([3]);
@@ -516,10 +541,19 @@ mod tests {
         let mut wrong = config.clone();
         wrong.hidden = vec![5];
         let err = decode_weights(p, &bytes, &wrong).unwrap_err().to_string();
-        assert!(err.contains("`trunk.0.weight` has shape [4, 3], expected [5, 3]"), "{err}");
+        assert!(
+            err.contains("`trunk.0.weight` has shape [4, 3], expected [5, 3]"),
+            "{err}"
+        );
 
         let mut extra = tensors.clone();
-        extra.insert("value.weight".into(), Tensor { shape: vec![1], data: vec![0.0] });
+        extra.insert(
+            "value.weight".into(),
+            Tensor {
+                shape: vec![1],
+                data: vec![0.0],
+            },
+        );
         let err = decode_weights(p, &encode_weights(&extra).unwrap(), &config)
             .unwrap_err()
             .to_string();
@@ -537,13 +571,21 @@ mod tests {
         let err = decode_weights(p, &encode_weights(&nan).unwrap(), &config)
             .unwrap_err()
             .to_string();
-        assert!(err.contains("`mean.bias` holds a non-finite value at flat index 1"), "{err}");
+        assert!(
+            err.contains("`mean.bias` holds a non-finite value at flat index 1"),
+            "{err}"
+        );
 
         let err = decode_weights(p, &bytes[..bytes.len() - 3], &config)
             .unwrap_err()
             .to_string();
-        assert!(err.starts_with("w.safetensors: not a readable safetensors file"), "{err}");
-        let err = decode_weights(p, b"garbage", &config).unwrap_err().to_string();
+        assert!(
+            err.starts_with("w.safetensors: not a readable safetensors file"),
+            "{err}"
+        );
+        let err = decode_weights(p, b"garbage", &config)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("not a readable safetensors file"), "{err}");
     }
 

@@ -102,7 +102,10 @@ pub struct Target {
 #[derive(Debug, Clone)]
 enum Kind {
     /// Uniform in `[low, high)` per dimension, float32.
-    Random { low: Vec<f32>, high: Vec<f32> },
+    Random {
+        low: Vec<f32>,
+        high: Vec<f32>,
+    },
     Actor(Box<Actor>),
 }
 
@@ -301,18 +304,27 @@ mod tests {
         assert_eq!(ok.label(), p.display().to_string());
 
         let err = Policy::load(&src, &target("Walker2d-v5", 11, 3)).unwrap_err();
-        assert!(err.to_string().ends_with("it was made for Hopper-v5, not Walker2d-v5"), "{err}");
+        assert!(
+            err.to_string()
+                .ends_with("it was made for Hopper-v5, not Walker2d-v5"),
+            "{err}"
+        );
 
         let q = dir.path().join("q");
         write_policy(&q, 11, 3, None);
         let src = PolicySource::Dir(q);
         let err = Policy::load(&src, &target("Walker2d-v5", 17, 6)).unwrap_err();
         assert!(
-            err.to_string().contains("it takes observations of 11 values, Walker2d-v5 gives 17"),
+            err.to_string()
+                .contains("it takes observations of 11 values, Walker2d-v5 gives 17"),
             "{err}"
         );
         let err = Policy::load(&src, &target("X", 11, 2)).unwrap_err();
-        assert!(err.to_string().contains("it gives actions of 3 values, X takes 2"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("it gives actions of 3 values, X takes 2"),
+            "{err}"
+        );
         assert!(err.is_bad_input());
     }
 

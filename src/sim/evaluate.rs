@@ -72,7 +72,11 @@ impl EvalReport {
 }
 
 /// Runs the evaluation episodes.
-pub fn evaluate(spec: &EvaluateSpec, policy: &Policy, progress: &dyn Progress) -> Result<EvalReport> {
+pub fn evaluate(
+    spec: &EvaluateSpec,
+    policy: &Policy,
+    progress: &dyn Progress,
+) -> Result<EvalReport> {
     check_episodes(spec.episodes)?;
     let config = RolloutConfig {
         env: spec.env,

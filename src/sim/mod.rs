@@ -73,7 +73,9 @@ pub const MAX_EPISODES: u64 = u32::MAX as u64;
 
 fn check_episodes(episodes: u64) -> Result<()> {
     if episodes == 0 {
-        return Err(Error::Usage("the number of episodes must be at least 1".into()));
+        return Err(Error::Usage(
+            "the number of episodes must be at least 1".into(),
+        ));
     }
     if episodes > MAX_EPISODES {
         return Err(Error::Usage(format!(

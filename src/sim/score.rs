@@ -107,7 +107,10 @@ mod tests {
         assert_eq!(s.std, 1.25f64.sqrt());
         assert_eq!((s.min, s.max), (1.0, 4.0));
         let one = Stats::of(&[-7.5]).unwrap();
-        assert_eq!((one.mean, one.std, one.min, one.max), (-7.5, 0.0, -7.5, -7.5));
+        assert_eq!(
+            (one.mean, one.std, one.min, one.max),
+            (-7.5, 0.0, -7.5, -7.5)
+        );
         assert_eq!(Stats::of(&[]), None);
     }
 }

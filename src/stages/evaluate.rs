@@ -235,8 +235,9 @@ mod tests {
 
     #[test]
     fn config_defaults_and_errors() {
-        let s = EvaluateStage::from_toml("e", &table("env = \"Hopper-v5\"\npolicy = \"random\"\n"), 7)
-            .unwrap();
+        let s =
+            EvaluateStage::from_toml("e", &table("env = \"Hopper-v5\"\npolicy = \"random\"\n"), 7)
+                .unwrap();
         assert_eq!(
             s.key_config(),
             serde_json::json!({"env": "Hopper-v5", "episodes": 10, "seed": 7, "policy": "random"})
@@ -253,7 +254,10 @@ mod tests {
         assert_eq!(s.key_config()["seed"], 3);
         assert_eq!(
             s.external_inputs(),
-            [PathBuf::from("runs/p/config.json"), PathBuf::from("runs/p/actor.safetensors")]
+            [
+                PathBuf::from("runs/p/config.json"),
+                PathBuf::from("runs/p/actor.safetensors")
+            ]
         );
 
         let s = EvaluateStage::from_toml(
@@ -266,10 +270,19 @@ mod tests {
         assert_eq!(s.key_config()["policy"], "upstream");
 
         for (text, want) in [
-            ("env = \"Hopper-v4\"\npolicy = \"random\"\n", "unknown environment 'Hopper-v4'"),
+            (
+                "env = \"Hopper-v4\"\npolicy = \"random\"\n",
+                "unknown environment 'Hopper-v4'",
+            ),
             ("env = \"Hopper-v5\"\n", "missing field `policy`"),
-            ("env = \"Hopper-v5\"\npolicy = \"random\"\nepisode = 3\n", "unknown field `episode`"),
-            ("env = \"Hopper-v5\"\npolicy = \"random\"\nepisodes = 0\n", "at least 1"),
+            (
+                "env = \"Hopper-v5\"\npolicy = \"random\"\nepisode = 3\n",
+                "unknown field `episode`",
+            ),
+            (
+                "env = \"Hopper-v5\"\npolicy = \"random\"\nepisodes = 0\n",
+                "at least 1",
+            ),
             ("env = \"Hopper-v5\"\npolicy = \"\"\n", "`policy` is empty"),
         ] {
             let err = EvaluateStage::from_toml("e", &table(text), 0)
