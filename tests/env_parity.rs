@@ -5,7 +5,7 @@
 //! For each environment the Rust side plays seeded random actions (about 9 %
 //! of the coordinates outside the control range, to exercise the clipping)
 //! in segments: from the model's initial state (qpos0, zero velocity, no
-//! noise), from states logged mid-episode, and after each termination or
+//! noise), from states that `lvrep collect` logged mid-episode, and after each termination or
 //! truncation from a fresh Rust reset. Every segment starts both sides from
 //! the same qpos/qvel (`set_state`), so no RNG has to match across languages.
 //! `tests/python/gym_reference.py` replays the segments through
@@ -79,21 +79,10 @@ fn segments(id: EnvId, min_steps: usize, min_ends: usize) -> Vec<Segment> {
     let obs0 = env.set_state(&qpos0, &qvel0).unwrap();
     let first = play(&mut env, &mut rng, obs0, 1000);
 
-    // States logged along the first segment become starts of their own.
-    let mut logged = Vec::new();
-    {
-        let mut replay = Env::new(id).unwrap();
-        replay.set_state(&first.qpos, &first.qvel).unwrap();
-        let n = first.actions.len();
-        for (t, a) in first.actions.iter().enumerate() {
-            if [5, n / 3, 2 * n / 3, 300].contains(&t) {
-                logged.push((replay.qpos().to_vec(), replay.qvel().to_vec()));
-            }
-            replay.step(a).unwrap();
-        }
-    }
+    // States from the `/lvrep/sim_state` topic of a real `lvrep collect`
+    // log (random policy) become starts of their own.
     out.push(first);
-    for (qpos, qvel) in logged {
+    for (qpos, qvel) in collect_logged_states(id) {
         let obs0 = env.set_state(&qpos, &qvel).unwrap();
         out.push(play(&mut env, &mut rng, obs0, 150));
     }
@@ -106,6 +95,38 @@ fn segments(id: EnvId, min_steps: usize, min_ends: usize) -> Vec<Segment> {
         out.push(play(&mut env, &mut rng, obs0, 1000));
     }
     out
+}
+
+/// A few (qpos, qvel) states, spread over the steps of two episodes that
+/// `lvrep collect --policy random` logs for `id`.
+fn collect_logged_states(id: EnvId) -> Vec<(Vec<f64>, Vec<f64>)> {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("log.mcap");
+    let status = common::lvrep(dir.path())
+        .args(["collect", "--env", id.name(), "--policy", "random"])
+        .args(["--episodes", "2", "--seed", "7", "--out"])
+        .arg(&log)
+        .status()
+        .unwrap();
+    assert!(status.success(), "lvrep collect failed for {id}");
+    let mut states = Vec::new();
+    lvrep::io::mcap::read_topics(
+        &log,
+        &["/lvrep/sim_state"],
+        &lvrep::progress::NoProgress,
+        |d| {
+            let get = |k: &str| d.value.get_path(k).unwrap().to_f64_vec().unwrap();
+            states.push((get("qpos"), get("qvel")));
+            Ok::<(), lvrep::io::Error>(())
+        },
+    )
+    .unwrap();
+    let n = states.len();
+    assert!(n >= 10, "{id}: only {n} logged states");
+    [1, n / 4, n / 2, 3 * n / 4, n - 1]
+        .into_iter()
+        .map(|k| states[k].clone())
+        .collect()
 }
 
 fn hexes(xs: &[f64]) -> Vec<String> {

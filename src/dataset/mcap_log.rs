@@ -465,16 +465,16 @@ pub fn read_metadata(path: &Path) -> Result<Option<BTreeMap<String, String>>> {
     let Ok(Some(summary)) = mcap::Summary::read(&bytes) else {
         return Ok(None);
     };
-    for index in summary
+    let Some(index) = summary
         .metadata_indexes
         .iter()
-        .filter(|i| i.name == METADATA_NAME)
-    {
-        let m = mcap::read::metadata(&bytes, index)
-            .map_err(|e| Error::invalid(path, format!("metadata record {METADATA_NAME}: {e}")))?;
-        return Ok(Some(m.metadata));
-    }
-    Ok(None)
+        .find(|i| i.name == METADATA_NAME)
+    else {
+        return Ok(None);
+    };
+    let m = mcap::read::metadata(&bytes, index)
+        .map_err(|e| Error::invalid(path, format!("metadata record {METADATA_NAME}: {e}")))?;
+    Ok(Some(m.metadata))
 }
 
 #[cfg(test)]

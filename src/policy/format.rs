@@ -481,7 +481,8 @@ mod tests {
     #[test]
     fn config_errors_name_the_field() {
         let (config, _) = tiny();
-        let cases: Vec<(Box<dyn Fn(&mut PolicyConfig)>, &str)> = vec![
+        type Edit = Box<dyn Fn(&mut PolicyConfig)>;
+        let cases: Vec<(Edit, &str)> = vec![
             (Box::new(|c| c.format_version = 2), "format_version 2"),
             (Box::new(|c| c.kind = "mlp".into()), "kind `mlp`"),
             (Box::new(|c| c.obs_std[1] = 0.0), "obs_std[1]"),
