@@ -26,7 +26,7 @@ use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 use serde::{Deserialize, Serialize};
 
 use super::features::{FeatureMode, RffParams};
-use super::{Error, Result, check_nonnegative};
+use super::{Error, Result, check_finite, check_nonnegative};
 
 /// The smallest ratio of the smallest to the largest squared diagonal
 /// entry of L accepted: below it Σ is too ill-conditioned for b to mean
@@ -53,7 +53,9 @@ pub struct Factor {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PenaltyForm {
+    /// b = α φᵀΣ⁻¹φ.
     Linear,
+    /// b = α √(φᵀΣ⁻¹φ).
     Sqrt,
 }
 
@@ -179,20 +181,8 @@ impl Factor {
                 phi.ncols()
             )));
         }
+        check_finite("φ", phi, 0)?;
         let n = phi.nrows();
-        for r in 0..n {
-            for c in 0..m {
-                let value = phi[(r, c)];
-                if !value.is_finite() {
-                    return Err(Error::NonFinite {
-                        what: "φ",
-                        row: r as u64,
-                        col: c,
-                        value,
-                    });
-                }
-            }
-        }
         let groups: Vec<Vec<f64>> = (0..n.div_ceil(SOLVE_COLUMNS))
             .into_par_iter()
             .map(|g| {
@@ -240,9 +230,13 @@ impl Factor {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RffMeta {
+    /// How φ is taken from p(z|s,a).
     pub mode: FeatureMode,
+    /// d_z, the latent dimension (ω is m × d_z).
     pub latent_dim: usize,
+    /// ℓ, the kernel's length scale ω was drawn with.
     pub length_scale: f64,
+    /// The seed ω and b were drawn from.
     pub seed: u64,
 }
 
@@ -255,8 +249,11 @@ pub struct PenaltyMeta {
     pub format_version: u32,
     /// m, the feature dimension.
     pub num_features: usize,
+    /// λ, the ridge Σ was factored with.
     pub lambda: f64,
+    /// α, the penalty's scale.
     pub alpha: f64,
+    /// b = α q or α √q.
     pub form: PenaltyForm,
     /// The number of φ rows summed into Σ.
     pub count: u64,

@@ -58,7 +58,9 @@ pub struct RffParams {
 /// the batch's first row (see the module's noise rule).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Noise {
+    /// The seed every row's generator starts from.
     pub seed: u64,
+    /// The global index of the batch's first row (its generator's stream).
     pub first_row: u64,
 }
 
@@ -321,7 +323,7 @@ impl RffParams {
             .with_min_len(16)
             .enumerate()
             .for_each(|(r, o)| row(r, o));
-        Mat::from_fn(n, m, |i, j| out[i * m + j])
+        MatRef::from_row_major_slice(&out, n, m).to_owned()
     }
 }
 
@@ -364,7 +366,8 @@ mod tests {
     }
 
     /// The closed form is the expectation of the Monte Carlo feature: over
-    /// 20 000 draws (20 000 noise seeds) each feature's average lies within
+    /// 20 000 draws (20 000 rows, each its own noise stream) each feature's
+    /// average lies within
     /// 5 standard errors of it (the CLT; the per-feature standard deviation
     /// is estimated from the same draws).
     #[test]

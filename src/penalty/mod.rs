@@ -27,6 +27,7 @@ pub mod sigma;
 
 use std::path::PathBuf;
 
+use faer::{MatRef, unzip, zip};
 use serde::{Deserialize, Serialize};
 
 pub use factor::{Factor, Penalty, PenaltyForm, PenaltyMeta, RffMeta};
@@ -36,6 +37,7 @@ pub use sigma::Accumulator;
 /// Errors of the penalty maths and of the penalty file.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
+    /// Reading or writing a penalty file.
     #[error("{}: {source}", path.display())]
     Io {
         path: PathBuf,
@@ -95,6 +97,7 @@ impl Error {
     }
 }
 
+/// The result of this module's functions.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 /// Every number of the penalty that changes a result, with its one default.
@@ -150,6 +153,30 @@ impl PenaltyConfig {
         check_nonnegative("alpha", self.alpha)?;
         Ok(())
     }
+}
+
+/// Fails on the first row (counted from `first`) of `x` holding a NaN or
+/// an infinity. The fast pass reads `x` in its storage order.
+pub(crate) fn check_finite(what: &'static str, x: MatRef<'_, f64>, first: u64) -> Result<()> {
+    let mut finite = true;
+    zip!(x).for_each(|unzip!(v)| finite &= v.is_finite());
+    if finite {
+        return Ok(());
+    }
+    for r in 0..x.nrows() {
+        for c in 0..x.ncols() {
+            let value = x[(r, c)];
+            if !value.is_finite() {
+                return Err(Error::NonFinite {
+                    what,
+                    row: first + r as u64,
+                    col: c,
+                    value,
+                });
+            }
+        }
+    }
+    Ok(())
 }
 
 fn check_positive(name: &str, v: f64) -> Result<()> {

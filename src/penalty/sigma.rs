@@ -26,7 +26,7 @@ use faer::{Accum, Mat, MatRef, Par, unzip, zip};
 use rayon::prelude::*;
 
 use super::factor::Factor;
-use super::{Error, Result};
+use super::{Error, Result, check_finite};
 
 /// Rows per chunk of the summation order (see the module doc). Changing it
 /// changes Σ in the last bits only.
@@ -38,8 +38,8 @@ pub struct Accumulator {
     m: usize,
     /// The lower triangle of the sum over closed chunks (upper part zero).
     lower: Mat<f64>,
-    /// The open chunk: its rows so far, transposed into the first
-    /// `open_len` columns of an m × CHUNK_ROWS buffer.
+    /// The open chunk: its rows so far, in the first `open_len` rows of a
+    /// CHUNK_ROWS × m buffer.
     open: Option<Mat<f64>>,
     open_len: usize,
     count: u64,
@@ -78,7 +78,7 @@ impl Accumulator {
                 m = self.m
             )));
         }
-        check_finite(phi, self.count)?;
+        check_finite("φ", phi, self.count)?;
         let n = phi.nrows();
         let mut r = 0;
         if self.open_len > 0 {
@@ -96,7 +96,7 @@ impl Accumulator {
                 .into_par_iter()
                 .map(|k| {
                     let mut buf = chunk_buffer(self.m);
-                    fill_columns(&mut buf, 0, phi.subrows(r + k * CHUNK_ROWS, CHUNK_ROWS));
+                    fill_rows(&mut buf, 0, phi.subrows(r + k * CHUNK_ROWS, CHUNK_ROWS));
                     gram_lower(buf.as_ref())
                 })
                 .collect();
@@ -176,7 +176,7 @@ impl Accumulator {
         }
         let m = self.m;
         let open = self.open.get_or_insert_with(|| chunk_buffer(m));
-        fill_columns(open, self.open_len, rows);
+        fill_rows(open, self.open_len, rows);
         self.open_len += rows.nrows();
         if self.open_len == CHUNK_ROWS {
             self.close_open();
@@ -188,7 +188,7 @@ impl Accumulator {
         if let Some(open) = &self.open
             && self.open_len > 0
         {
-            let g = gram_lower(open.as_ref().subcols(0, self.open_len));
+            let g = gram_lower(open.as_ref().subrows(0, self.open_len));
             add_into(&mut self.lower, &g);
         }
         self.open_len = 0;
@@ -202,55 +202,36 @@ impl Accumulator {
         {
             add_into(
                 &mut lower,
-                &gram_lower(open.as_ref().subcols(0, self.open_len)),
+                &gram_lower(open.as_ref().subrows(0, self.open_len)),
             );
         }
         lower
     }
 }
 
-/// The first row (counting from `first`) holding a NaN or infinity.
-fn check_finite(phi: MatRef<'_, f64>, first: u64) -> Result<()> {
-    for r in 0..phi.nrows() {
-        for c in 0..phi.ncols() {
-            let value = phi[(r, c)];
-            if !value.is_finite() {
-                return Err(Error::NonFinite {
-                    what: "φ",
-                    row: first + r as u64,
-                    col: c,
-                    value,
-                });
-            }
-        }
-    }
-    Ok(())
-}
-
-/// A chunk buffer: always allocated the same way, so a chunk's Gram matrix
-/// is the same whether it was filled across batches or from one.
+/// A chunk buffer: always allocated the same way (CHUNK_ROWS × m,
+/// column-major), so a chunk's Gram matrix is the same whether it was
+/// filled across batches or from one, whatever the batch's layout.
 fn chunk_buffer(m: usize) -> Mat<f64> {
-    Mat::zeros(m, CHUNK_ROWS)
+    Mat::zeros(CHUNK_ROWS, m)
 }
 
-/// Writes `rows` (k × m) into columns `at..at + k` of `buf` (m × CHUNK_ROWS).
-fn fill_columns(buf: &mut Mat<f64>, at: usize, rows: MatRef<'_, f64>) {
-    for r in 0..rows.nrows() {
-        buf.col_mut(at + r).copy_from(rows.row(r).transpose());
-    }
+/// Writes `rows` (k × m) into rows `at..at + k` of `buf`.
+fn fill_rows(buf: &mut Mat<f64>, at: usize, rows: MatRef<'_, f64>) {
+    buf.as_mut().subrows_mut(at, rows.nrows()).copy_from(rows);
 }
 
-/// The lower triangle of `x xᵀ` for x = m × k (one sequential GEMM).
+/// The lower triangle of `xᵀx` for x = k × m (one sequential GEMM).
 fn gram_lower(x: MatRef<'_, f64>) -> Mat<f64> {
-    let m = x.nrows();
+    let m = x.ncols();
     let mut out = Mat::zeros(m, m);
     matmul(
         out.as_mut(),
         BlockStructure::TriangularLower,
         Accum::Replace,
-        x,
-        BlockStructure::Rectangular,
         x.transpose(),
+        BlockStructure::Rectangular,
+        x,
         BlockStructure::Rectangular,
         1.0,
         Par::Seq,
@@ -322,6 +303,12 @@ mod tests {
         assert_eq!(bits(&one.gram()), bits(&uneven.gram()));
         let rows = in_batches(&phi, &vec![1; n]);
         assert_eq!(bits(&one.gram()), bits(&rows.gram()));
+        // A row-major batch (as a deep-learning tensor is laid out) too.
+        let row_major: Vec<f64> = (0..n * m).map(|k| phi[(k / m, k % m)]).collect();
+        let mut acc = Accumulator::new(m);
+        acc.add(MatRef::from_row_major_slice(&row_major, n, m))
+            .unwrap();
+        assert_eq!(bits(&one.gram()), bits(&acc.gram()));
         // And it is Σ φφᵀ: against a plain loop, within float64 rounding
         // (n · ε · max|φ|² ≈ 1e-10 bounds the reordering error).
         let d = max_abs_diff(&one.gram(), &naive_gram(phi.as_ref()));
@@ -438,24 +425,29 @@ mod tests {
     }
 
     /// Σ accumulation for 1M rows × m = 256 (float64), in batches of 65 536
-    /// rows; run with `--ignored --nocapture` to see the time.
+    /// rows (one batch reused; drawing it is not timed), three rounds. Run
+    /// with `--ignored --nocapture`; the lvrep crate itself is built at
+    /// opt-level 0 in the test profile, so pass
+    /// `--config 'profile.dev.package.lvrep.opt-level=3'` for a number that
+    /// means something (faer's generic kernels are instantiated here).
     #[test]
     #[ignore]
     fn time_sigma_1m_by_256() {
         let (n, m, batch) = (1 << 20, 256, 65_536);
         let phi = random_phi(batch, m, 8);
-        let start = std::time::Instant::now();
-        let mut acc = Accumulator::new(m);
-        for _ in 0..n / batch {
-            acc.add(phi.as_ref()).unwrap();
+        for round in 0..3 {
+            let start = std::time::Instant::now();
+            let mut acc = Accumulator::new(m);
+            for _ in 0..n / batch {
+                acc.add(phi.as_ref()).unwrap();
+            }
+            let g = acc.gram();
+            let secs = start.elapsed().as_secs_f64();
+            eprintln!(
+                "round {round}: Σ of {n} rows × m = {m}: {secs:.3} s on {} threads",
+                rayon::current_num_threads(),
+            );
+            assert!(g[(0, 0)] > 0.0);
         }
-        let g = acc.gram();
-        let secs = start.elapsed().as_secs_f64();
-        eprintln!(
-            "Σ of {n} rows × m = {m}: {secs:.3} s on {} threads ({:.1} GFLOP/s counting m²n)",
-            rayon::current_num_threads(),
-            (m * m * n) as f64 / secs / 1e9
-        );
-        assert!(g[(0, 0)] > 0.0);
     }
 }
