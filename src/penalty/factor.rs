@@ -496,10 +496,12 @@ mod tests {
                 .max_by(|&i, &j| a[i][k].abs().total_cmp(&a[j][k].abs()))
                 .unwrap();
             a.swap(k, p);
-            for i in k + 1..n {
-                let f = a[i][k] / a[k][k];
-                for j in k..=n {
-                    a[i][j] -= f * a[k][j];
+            let (top, rest) = a.split_at_mut(k + 1);
+            let pivot = &top[k];
+            for row in rest {
+                let f = row[k] / pivot[k];
+                for (x, p) in row[k..].iter_mut().zip(&pivot[k..]) {
+                    *x -= f * p;
                 }
             }
         }
@@ -627,7 +629,8 @@ mod tests {
         };
         let path = dir.path().join("p.safetensors");
         let meta = p.save(&path).unwrap();
-        let cases: Vec<(Box<dyn Fn(&mut PenaltyMeta)>, &str)> = vec![
+        type Edit = Box<dyn Fn(&mut PenaltyMeta)>;
+        let cases: Vec<(Edit, &str)> = vec![
             (Box::new(|m| m.num_features = 5), "expected [5, 5]"),
             (Box::new(|m| m.rff = None), "unexpected tensor `rff_"),
             (

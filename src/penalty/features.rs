@@ -82,7 +82,7 @@ impl<'a> Gaussians<'a> {
                 "the latent dimension must be at least 1".into(),
             ));
         }
-        if mean.len() != std.len() || mean.len() % dim != 0 {
+        if mean.len() != std.len() || !mean.len().is_multiple_of(dim) {
             return Err(Error::Shape(format!(
                 "μ has {} values and σ {}: both must be n × {dim}",
                 mean.len(),

@@ -218,7 +218,8 @@ mod tests {
 
     #[test]
     fn config_ranges_are_checked_by_name() {
-        let cases: Vec<(Box<dyn Fn(&mut PenaltyConfig)>, &str)> = vec![
+        type Edit = Box<dyn Fn(&mut PenaltyConfig)>;
+        let cases: Vec<(Edit, &str)> = vec![
             (Box::new(|c| c.num_features = 0), "num_features"),
             (Box::new(|c| c.length_scale = 0.0), "length_scale"),
             (Box::new(|c| c.lambda = -1.0), "lambda"),
