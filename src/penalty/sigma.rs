@@ -404,6 +404,23 @@ mod tests {
         }
     }
 
+    /// A Σ that factors but spans more than 1/MIN_PIVOT_RATIO is refused:
+    /// diag(1, 1e-14) has squared pivots 1 and 1e-14.
+    #[test]
+    fn ill_conditioned_sigma_is_an_error_naming_lambda() {
+        let mut acc = Accumulator::new(2);
+        acc.add(faer::mat![[1.0, 0.0], [0.0, 1e-7]].as_ref())
+            .unwrap();
+        let e = acc.finish(0.0).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("lambda = 0") && msg.contains("ratio below 1e-12"),
+            "{msg}"
+        );
+        let f = acc.finish(1e-6).unwrap();
+        assert!((f.l()[(1, 1)].powi(2) - (1e-6 + 1e-14)).abs() < 1e-20);
+    }
+
     #[test]
     fn non_finite_phi_is_refused_naming_the_row() {
         let mut acc = Accumulator::new(3);
