@@ -71,9 +71,9 @@ impl PenaltyForm {
 
 impl Factor {
     /// Factors Σ (only its lower triangle is read), sequentially so the
-    /// result does not depend on the thread count. Fails, naming λ, when a
-    /// pivot is not positive or when the squared diagonal of L spans more
-    /// than 1/[`MIN_PIVOT_RATIO`].
+    /// result does not depend on the thread count. Fails, naming λ, when Σ
+    /// holds a NaN or infinity, when a pivot is not positive, or when the
+    /// squared diagonal of L spans more than 1/[`MIN_PIVOT_RATIO`].
     pub fn cholesky(mut sigma: Mat<f64>, lambda: f64, count: u64) -> Result<Factor> {
         let m = sigma.nrows();
         if sigma.ncols() != m {
@@ -87,6 +87,16 @@ impl Factor {
             count,
             detail,
         };
+        for j in 0..m {
+            for i in j..m {
+                if !sigma[(i, j)].is_finite() {
+                    return Err(fail(format!(
+                        "Σ[{i}, {j}] is {} (φ too large to sum in float64)",
+                        sigma[(i, j)]
+                    )));
+                }
+            }
+        }
         let mut mem = MemBuffer::new(cholesky_in_place_scratch::<f64>(
             m,
             Par::Seq,
@@ -109,6 +119,11 @@ impl Factor {
         for j in 0..m {
             for i in 0..j {
                 sigma[(i, j)] = 0.0;
+            }
+            for i in j..m {
+                if !sigma[(i, j)].is_finite() {
+                    return Err(fail(format!("L[{i}, {j}] came out as {}", sigma[(i, j)])));
+                }
             }
         }
         let factor = Factor {
@@ -552,6 +567,17 @@ mod tests {
             }
         }
         assert!(d < 1e-12, "{d}");
+    }
+
+    #[test]
+    fn a_non_finite_sigma_never_reaches_the_factor() {
+        let mut s = Mat::<f64>::identity(3, 3);
+        s[(2, 1)] = f64::NAN;
+        let e = Factor::cholesky(s, 1.0, 7).unwrap_err();
+        assert!(e.to_string().contains("Σ[2, 1] is NaN"), "{e}");
+        let mut l = Mat::<f64>::identity(3, 3);
+        l[(1, 1)] = f64::INFINITY;
+        assert!(Factor::from_parts(l, 1.0, 7).is_err());
     }
 
     #[test]

@@ -151,20 +151,6 @@ impl Accumulator {
         for i in 0..self.m {
             sigma[(i, i)] += lambda;
         }
-        for j in 0..self.m {
-            for i in j..self.m {
-                if !sigma[(i, j)].is_finite() {
-                    return Err(Error::Factor {
-                        lambda,
-                        count: self.count,
-                        detail: format!(
-                            "Σ[{i}, {j}] is {} (φ too large to sum in float64)",
-                            sigma[(i, j)]
-                        ),
-                    });
-                }
-            }
-        }
         Factor::cholesky(sigma, lambda, self.count)
     }
 
