@@ -12,8 +12,11 @@
 //! bit-for-bit the same for any batching and any pool.
 //!
 //! faer's own parallel GEMM (`Par::rayon`) is not used: faer is built
-//! without its `rayon` feature here, and a parallel split of the inner
-//! dimension would make the summation order depend on the thread count.
+//! without its `rayon` feature here (Cargo.toml enables `std` only), and
+//! parallelism over independent chunks keeps the order fixed whatever
+//! faer's split would do. Each chunk is first copied into a buffer of one
+//! fixed layout, so a batch's layout (row- or column-major) cannot change
+//! its bits either.
 //!
 //! [`Accumulator::merge`] adds another accumulator's sum after this one's
 //! (each one's unfinished chunk closed first). The result is a fixed
