@@ -7,6 +7,7 @@ pub mod cli;
 pub mod dataset;
 pub mod env;
 pub mod io;
+pub mod model;
 pub mod pipeline;
 pub mod policy;
 pub mod progress;
