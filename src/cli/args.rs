@@ -55,6 +55,8 @@ pub enum Command {
     Collect(CollectArgs),
     /// Measure a policy's return and D4RL normalised score in a MuJoCo environment.
     Evaluate(EvaluateArgs),
+    /// Fit the latent variable model (LV-Rep) to a dataset by maximising the ELBO.
+    Fit(FitArgs),
 }
 
 #[derive(Debug, Args)]
@@ -149,6 +151,22 @@ pub struct EvaluateArgs {
     #[arg(short, long, default_value = "evaluate.json")]
     pub out: PathBuf,
     /// Rerun even if the cache holds this evaluation.
+    #[arg(long)]
+    pub force: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct FitArgs {
+    /// The dataset (Parquet, as `lvrep ingest` writes it).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// The model config (TOML, the fields of the `model` table of a `fit` stage); defaults if left out.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The model directory to write (model.json, model.safetensors, fit.json).
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Refit even if the cache holds this model.
     #[arg(long)]
     pub force: bool,
 }

@@ -9,7 +9,7 @@ use crate::dataset::{DropCounts, ReadOptions};
 use anyhow::{Context as _, Result};
 
 use super::args::{
-    Cli, CollectArgs, Command, EvaluateArgs, Global, IngestArgs, InspectArgs, RunArgs,
+    Cli, CollectArgs, Command, EvaluateArgs, FitArgs, Global, IngestArgs, InspectArgs, RunArgs,
 };
 use super::progress::Bars;
 
@@ -27,6 +27,7 @@ pub fn dispatch(cli: Cli) -> Result<()> {
         Command::Run(a) => run(&g, &bars, a),
         Command::Collect(a) => collect(&g, &bars, a),
         Command::Evaluate(a) => evaluate(&g, &bars, a),
+        Command::Fit(a) => fit(&g, &bars, a),
     }
 }
 
@@ -298,6 +299,86 @@ fn evaluate(g: &Global, bars: &Bars, a: EvaluateArgs) -> Result<()> {
         return Ok(());
     }
     print!("{}", evaluation_text(r, &a.policy));
+    let note = if outcome.reused { " (cached)" } else { "" };
+    println!("wrote {}{note}", a.out.display());
+    Ok(())
+}
+
+/// `lvrep fit`: the `fit` stage run through the cache on its own, then the
+/// model directory copied to `--out` (`model.json` last, so a reader never
+/// sees a config without its weights).
+fn fit(g: &Global, bars: &Bars, a: FitArgs) -> Result<()> {
+    use crate::model::ModelConfig;
+    use crate::model::checkpoint::{CONFIG_FILE, WEIGHTS_FILE};
+    use crate::stages::fit::{DataRef, FitConfig, FitStage, REPORT_FILE};
+    let model: ModelConfig = match &a.config {
+        None => ModelConfig::default(),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| UsageError(format!("{}: {e}", p.display())))?;
+            toml::from_str(&text).map_err(|e| UsageError(format!("{}: {e}", p.display())))?
+        }
+    };
+    if !a.data.is_file() {
+        return Err(UsageError(format!("{}: no such dataset file", a.data.display())).into());
+    }
+    let config = FitConfig {
+        data: DataRef::Path(a.data.clone()),
+        model,
+    };
+    let stage = FitStage::new("fit", &config)?;
+    let cache = crate::cache::Cache::open(&g.cache_dir)
+        .with_context(|| format!("opening the cache {}", g.cache_dir.display()))?;
+    let root = std::env::current_dir().context("reading the working directory")?;
+    let job = crate::pipeline::StageJob {
+        pipeline: "fit",
+        name: "fit",
+        stage: &stage,
+        root: &root,
+        force: a.force,
+        explain: false,
+    };
+    let outcome =
+        crate::pipeline::run_stage(&cache, &job, &[], bars, &mut |_| {}).map_err(|e| match e {
+            crate::pipeline::Error::Run { source, .. } => anyhow::Error::from(source),
+            other => anyhow::Error::from(other),
+        })?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    for f in [WEIGHTS_FILE, REPORT_FILE, CONFIG_FILE] {
+        copy_atomic(&outcome.dir.join(f), &a.out.join(f))?;
+    }
+    let r = &outcome.summary;
+    if g.json {
+        println!(
+            "{}",
+            serde_json::json!({"type": "fit", "result": r, "data": a.data, "out": a.out,
+                "reused": outcome.reused, "key": outcome.key})
+        );
+        return Ok(());
+    }
+    let num = |v: &serde_json::Value| v.as_f64().map(|x| format!("{x:.4}")).unwrap_or("-".into());
+    println!(
+        "best epoch {} of {}{}",
+        r["best_epoch"],
+        r["epochs"],
+        if r["stopped_early"] == true { " (stopped early)" } else { "" }
+    );
+    println!(
+        "train: elbo {} recon {} kl {}",
+        num(&r["train"]["elbo"]),
+        num(&r["train"]["state_ll"]),
+        num(&r["train"]["kl"])
+    );
+    if !r["val"].is_null() {
+        println!(
+            "validation: elbo {} log-likelihood {} next-state mse {} (s'=s {}, s'=s+mean delta {})",
+            num(&r["val"]["terms"]["elbo"]),
+            num(&r["val"]["log_likelihood"]),
+            num(&r["val"]["next_obs_mse"]),
+            num(&r["baselines"]["same_obs_mse"]),
+            num(&r["baselines"]["mean_delta_mse"])
+        );
+    }
     let note = if outcome.reused { " (cached)" } else { "" };
     println!("wrote {}{note}", a.out.display());
     Ok(())

@@ -209,7 +209,7 @@ impl Networks {
     /// PyTorch's `[out, in]` layout.
     pub fn named_tensors(&self) -> Result<BTreeMap<String, Named>> {
         let mut out = BTreeMap::new();
-        let mut put_linear = |out: &mut BTreeMap<String, Named>, name: &str, l: &Linear| {
+        let put_linear = |out: &mut BTreeMap<String, Named>, name: &str, l: &Linear| {
             let [d_in, d_out] = l.weight.val().dims();
             let w = read(l.weight.val())?;
             out.insert(
@@ -267,7 +267,7 @@ impl Networks {
         device: &Device,
     ) -> std::result::Result<Networks, String> {
         let mut used = 0usize;
-        let mut take = |name: &str, shape: &[usize]| -> std::result::Result<&[f32], String> {
+        let mut take = |name: &str, shape: &[usize]| -> std::result::Result<Vec<f32>, String> {
             let t = tensors
                 .get(name)
                 .ok_or_else(|| format!("tensor `{name}` is missing"))?;
@@ -278,14 +278,14 @@ impl Networks {
                 ));
             }
             used += 1;
-            Ok(&t.data)
+            Ok(t.data.clone())
         };
         let mut linear = |name: &str, d_in: usize, d_out: usize| {
-            let w = take(&format!("{name}.weight"), &[d_out, d_in])?.to_vec();
+            let w = take(&format!("{name}.weight"), &[d_out, d_in])?;
             let b = take(&format!("{name}.bias"), &[d_out])?;
             Ok::<_, String>(linear_from(
                 &transpose(&w, d_out, d_in),
-                b,
+                &b,
                 d_in,
                 d_out,
                 device,
@@ -313,7 +313,7 @@ impl Networks {
         let mut vector = |name: &str, n: usize| {
             let v = take(name, &[n])?;
             Ok::<_, String>(Param::from_tensor(Tensor::<1>::from_data(
-                TensorData::new(v.to_vec(), [n]),
+                TensorData::new(v, [n]),
                 device,
             )))
         };

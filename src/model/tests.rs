@@ -493,3 +493,71 @@ fn noise_is_standard() {
     assert!((m - 0.5772).abs() < 0.02, "{m}");
     assert!(v.iter().all(|x| x.is_finite()));
 }
+
+/// ELBO steps per second at batch 256, HalfCheetah's sizes (obs 17, act
+/// 6): the paper's (latent 256, hidden [256, 256]) and the measurement
+/// note's W2 shape (latent 32). Run it by hand:
+/// `cargo test --lib model::tests::elbo_steps_per_second -- --ignored --nocapture`.
+#[test]
+#[ignore = "a timing, not a check"]
+fn elbo_steps_per_second() {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut data = Transitions::new(17, 6);
+    for e in 0..20u32 {
+        for step in 0..1000u32 {
+            let v = |rng: &mut ChaCha8Rng, n: usize| -> Vec<f32> {
+                (0..n).map(|_| StandardNormal.sample(rng)).collect()
+            };
+            let (o, a, n) = (v(&mut rng, 17), v(&mut rng, 6), v(&mut rng, 17));
+            data.push(&Row {
+                episode: e,
+                step,
+                obs: &o,
+                action: &a,
+                reward: o[0],
+                next_obs: &n,
+                terminated: false,
+                truncated: step == 999,
+                timestamp_ns: None,
+            });
+        }
+    }
+    let meta = DatasetMeta {
+        obs_dim: 17,
+        act_dim: 6,
+        env: None,
+        source: vec![],
+        episodes: 20,
+        transitions: data.len() as u64,
+        lvrep_version: crate::VERSION.into(),
+    };
+    for (name, kind, latent_dim) in [
+        ("paper C (latent 256)", LatentKind::Gaussian, 256),
+        ("W2 shape C (latent 32)", LatentKind::Gaussian, 32),
+        ("paper D (16x16)", LatentKind::Categorical, 0),
+    ] {
+        let config = ModelConfig {
+            kind,
+            latent_dim: latent_dim.max(1),
+            epochs: 3,
+            steps_per_epoch: Some(100),
+            validation_fraction: 0.05,
+            eval_samples: 1,
+            early_stopping_patience: 0,
+            ..Default::default()
+        };
+        let out = fit(&data, &meta, &config, &NoProgress).unwrap();
+        let rates: Vec<f64> = out
+            .epochs
+            .iter()
+            .map(|e| 100.0 / e.train_seconds)
+            .collect();
+        eprintln!(
+            "{name}: {:.1} / {:.1} / {:.1} ELBO steps/s (3 epochs of 100 steps, batch 256, {} threads)",
+            rates[0],
+            rates[1],
+            rates[2],
+            rayon::current_num_threads()
+        );
+    }
+}

@@ -17,6 +17,8 @@ pub enum Error {
     #[error(transparent)]
     Io(#[from] crate::io::Error),
     #[error(transparent)]
+    Model(#[from] crate::model::Error),
+    #[error(transparent)]
     Policy(#[from] crate::policy::Error),
     #[error(transparent)]
     Sim(#[from] crate::sim::Error),
@@ -33,6 +35,7 @@ impl Error {
         match self {
             Error::Dataset(e) => e.is_bad_input(),
             Error::Io(e) => e.is_bad_input(),
+            Error::Model(e) => e.is_bad_input(),
             Error::Policy(e) => e.is_bad_input(),
             Error::Sim(e) => e.is_bad_input(),
             Error::Config { .. } | Error::Missing { .. } => true,
@@ -72,6 +75,7 @@ pub trait Stage: Send + Sync {
 }
 
 pub mod evaluate;
+pub mod fit;
 pub mod ingest;
 
 /// Builds a stage of the given kind from its pipeline table: the factory
@@ -89,9 +93,10 @@ pub fn build(
         "evaluate" => Ok(Box::new(evaluate::EvaluateStage::from_toml(
             name, table, env.seed,
         )?)),
+        "fit" => Ok(Box::new(fit::FitStage::from_toml(name, table)?)),
         other => Err(Error::Config {
             stage: name.to_string(),
-            msg: format!("unknown stage kind `{other}` (ingest, evaluate)"),
+            msg: format!("unknown stage kind `{other}` (ingest, fit, evaluate)"),
         }),
     }
 }
