@@ -37,7 +37,7 @@ pub use fit::{Baselines, EpochMetrics, FitOutput, SplitSummary, TermMeans, ValMe
 pub use normalise::Normaliser;
 
 use elbo::Latent;
-use net::{Dims, Networks};
+use net::Networks;
 
 /// Errors of fitting, using, saving and loading a latent model.
 #[derive(Debug, thiserror::Error)]
@@ -228,10 +228,6 @@ impl LatentModel {
     /// is also the size of [`LatentModel::prior_probs`]'s rows).
     pub fn z_dim(&self) -> usize {
         self.config.z_dim()
-    }
-
-    pub(crate) fn dims(&self) -> Dims {
-        Dims::new(self.obs_dim, self.act_dim, &self.config)
     }
 
     pub(crate) fn networks(&self) -> &Networks {
