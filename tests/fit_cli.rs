@@ -50,7 +50,8 @@ fn write_dataset(path: &Path) {
     lvrep::dataset::parquet::write(path, &meta, &t).unwrap();
 }
 
-const CONFIG: &str = "hidden = [8]\nlatent_dim = 2\nepochs = 2\nbatch_size = 32\neval_samples = 1\n";
+const CONFIG: &str =
+    "hidden = [8]\nlatent_dim = 2\nepochs = 2\nbatch_size = 32\neval_samples = 1\n";
 
 fn json_of(out: &std::process::Output) -> serde_json::Value {
     assert!(
@@ -69,7 +70,14 @@ fn fit_writes_a_loadable_model_and_is_cached() {
     write_dataset(&dir.join("d.parquet"));
     std::fs::write(dir.join("fit.toml"), CONFIG).unwrap();
     let args = [
-        "--json", "fit", "--data", "d.parquet", "--config", "fit.toml", "--out", "runs/model",
+        "--json",
+        "fit",
+        "--data",
+        "d.parquet",
+        "--config",
+        "fit.toml",
+        "--out",
+        "runs/model",
     ];
     let first = json_of(&lvrep(dir).args(args).output().unwrap());
     assert_eq!(first["type"], "fit");
@@ -86,10 +94,7 @@ fn fit_writes_a_loadable_model_and_is_cached() {
     assert_eq!(second["key"], first["key"]);
 
     // The human form names the baselines.
-    let out = lvrep(dir)
-        .args(&args[1..])
-        .output()
-        .unwrap();
+    let out = lvrep(dir).args(&args[1..]).output().unwrap();
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(text.contains("s'=s") && text.contains("(cached)"), "{text}");
 }
@@ -123,11 +128,27 @@ fn bad_input_is_exit_code_1() {
         assert_eq!(out.status.code(), Some(1), "{args:?}: {stderr}");
         stderr
     };
-    let e = run(&["fit", "--data", "d.parquet", "--config", "bad.toml", "--out", "m"]);
+    let e = run(&[
+        "fit",
+        "--data",
+        "d.parquet",
+        "--config",
+        "bad.toml",
+        "--out",
+        "m",
+    ]);
     assert!(e.contains("bad.toml") && e.contains("latent_dims"), "{e}");
     let e = run(&["fit", "--data", "nope.parquet", "--out", "m"]);
     assert!(e.contains("nope.parquet"), "{e}");
     std::fs::write(dir.join("lr.toml"), "lr = -1.0\n").unwrap();
-    let e = run(&["fit", "--data", "d.parquet", "--config", "lr.toml", "--out", "m"]);
+    let e = run(&[
+        "fit",
+        "--data",
+        "d.parquet",
+        "--config",
+        "lr.toml",
+        "--out",
+        "m",
+    ]);
     assert!(e.contains("`lr`"), "{e}");
 }

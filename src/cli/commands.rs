@@ -361,7 +361,11 @@ fn fit(g: &Global, bars: &Bars, a: FitArgs) -> Result<()> {
         "best epoch {} of {}{}",
         r["best_epoch"],
         r["epochs"],
-        if r["stopped_early"] == true { " (stopped early)" } else { "" }
+        if r["stopped_early"] == true {
+            " (stopped early)"
+        } else {
+            ""
+        }
     );
     println!(
         "train: elbo {} recon {} kl {}",

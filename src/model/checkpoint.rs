@@ -61,7 +61,13 @@ pub struct ModelFile {
 fn encode(tensors: &BTreeMap<String, Named>) -> std::result::Result<Vec<u8>, String> {
     let bytes: Vec<(&String, &Vec<usize>, Vec<u8>)> = tensors
         .iter()
-        .map(|(n, t)| (n, &t.shape, t.data.iter().flat_map(|x| x.to_le_bytes()).collect()))
+        .map(|(n, t)| {
+            (
+                n,
+                &t.shape,
+                t.data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            )
+        })
         .collect();
     let views = bytes
         .iter()
@@ -85,7 +91,10 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<BTreeMap<String, Named>> {
     let mut out = BTreeMap::new();
     for (name, t) in st.tensors() {
         if t.dtype() != Dtype::F32 {
-            return Err(bad(format!("tensor `{name}` is {:?}, expected F32", t.dtype())));
+            return Err(bad(format!(
+                "tensor `{name}` is {:?}, expected F32",
+                t.dtype()
+            )));
         }
         let data: Vec<f32> = t
             .data()
@@ -196,7 +205,10 @@ impl LatentModel {
         let read = |path: &Path| {
             std::fs::read(path).map_err(|e| {
                 if e.kind() == std::io::ErrorKind::NotFound {
-                    bad(path, "missing (a model directory holds model.json and model.safetensors)".into())
+                    bad(
+                        path,
+                        "missing (a model directory holds model.json and model.safetensors)".into(),
+                    )
                 } else {
                     Error::io(path, e)
                 }

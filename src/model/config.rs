@@ -195,7 +195,9 @@ impl ModelConfig {
             ("reward_weight", self.reward_weight),
         ] {
             if !(w.is_finite() && w >= 0.0) {
-                return bad(format!("`{name}` must be finite and non-negative (got {w})"));
+                return bad(format!(
+                    "`{name}` must be finite and non-negative (got {w})"
+                ));
             }
         }
         if !(0.0..1.0).contains(&self.validation_fraction) {
@@ -249,6 +251,11 @@ mod tests {
             log_std_min: 3.0,
             ..Default::default()
         };
-        assert!(c.validate().unwrap_err().to_string().contains("log_std_min"));
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("log_std_min")
+        );
     }
 }

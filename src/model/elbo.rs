@@ -47,7 +47,9 @@ pub fn gaussian_kl(
     mean_p: Tensor<2>,
     log_std_p: Tensor<2>,
 ) -> Tensor<2> {
-    let var_ratio = (log_std_q.clone() - log_std_p.clone()).mul_scalar(2.0).exp();
+    let var_ratio = (log_std_q.clone() - log_std_p.clone())
+        .mul_scalar(2.0)
+        .exp();
     let diff = (mean_q - mean_p) * log_std_p.clone().neg().exp();
     ((log_std_p - log_std_q) + (var_ratio + diff.powi_scalar(2)).mul_scalar(0.5))
         .sub_scalar(0.5)
@@ -84,10 +86,7 @@ pub fn straight_through(logits: Tensor<3>, gumbel: Tensor<3>) -> Tensor<3> {
 #[derive(Clone)]
 pub enum Latent {
     /// `[B, L]` each; `log_std` already clamped.
-    Gaussian {
-        mean: Tensor<2>,
-        log_std: Tensor<2>,
-    },
+    Gaussian { mean: Tensor<2>, log_std: Tensor<2> },
     /// `[B, K, C]`.
     Categorical { logits: Tensor<3> },
 }

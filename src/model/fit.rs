@@ -137,8 +137,18 @@ pub struct FitOutput {
 /// Splits the rows into training and validation by whole episodes: a
 /// seeded shuffle of the episode ids, the first
 /// round(fraction × episodes) (at least 1) held out.
-pub(crate) fn split(data: &Transitions, fraction: f64, seed: u64) -> Result<(Vec<usize>, Vec<usize>, SplitSummary)> {
-    let mut ids: Vec<u32> = data.episode.iter().copied().collect::<BTreeSet<_>>().into_iter().collect();
+pub(crate) fn split(
+    data: &Transitions,
+    fraction: f64,
+    seed: u64,
+) -> Result<(Vec<usize>, Vec<usize>, SplitSummary)> {
+    let mut ids: Vec<u32> = data
+        .episode
+        .iter()
+        .copied()
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect();
     let mut held = BTreeSet::new();
     if fraction > 0.0 {
         if ids.len() < 2 {
@@ -246,12 +256,18 @@ pub fn fit(
             .all(|x| x.is_finite())
     {
         return Err(Error::Data(
-            "the training rows hold non-finite values (or values too large for float32 statistics)".into(),
+            "the training rows hold non-finite values (or values too large for float32 statistics)"
+                .into(),
         ));
     }
     let dims = Dims::new(data.obs_dim, data.act_dim, config);
     let device = training_device();
-    let mut net = Networks::init(dims, &config.hidden, &mut rng(config.seed, stream::INIT), &device);
+    let mut net = Networks::init(
+        dims,
+        &config.hidden,
+        &mut rng(config.seed, stream::INIT),
+        &device,
+    );
     let mut optim = AdamConfig::new()
         .with_beta_1(config.adam_beta1 as f32)
         .with_beta_2(config.adam_beta2 as f32)
@@ -484,9 +500,8 @@ pub(crate) fn evaluate(
             let r = data.row(i);
             for d in 0..od {
                 let dn = pred_delta[j * od + d] / k as f64;
-                let pred = r.obs[d] as f64
-                    + stats.delta_mean[d] as f64
-                    + stats.delta_std[d] as f64 * dn;
+                let pred =
+                    r.obs[d] as f64 + stats.delta_mean[d] as f64 + stats.delta_std[d] as f64 * dn;
                 let e = pred - r.next_obs[d] as f64;
                 sq_obs += e * e;
             }

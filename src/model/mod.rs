@@ -349,7 +349,8 @@ impl LatentModel {
             for i in 0..rows {
                 let o = &obs[(s + i) * od..(s + i + 1) * od];
                 for d in 0..od {
-                    let eps: f32 = rand_distr::Distribution::sample(&rand_distr::StandardNormal, rng);
+                    let eps: f32 =
+                        rand_distr::Distribution::sample(&rand_distr::StandardNormal, rng);
                     let delta_n = mean[i * od + d] + std[d] * eps;
                     out.next_obs.push(self.stats.next_obs(o[d], delta_n, d));
                 }

@@ -66,7 +66,10 @@ fn gaussian_kl_matches_a_monte_carlo_estimate() {
         "analytic {analytic} vs Monte Carlo {mean} ± {se}"
     );
     // The tolerance is tight enough to see a wrong factor (e.g. a missing ½).
-    assert!(4.0 * se < 0.05 * analytic, "se {se} too loose for {analytic}");
+    assert!(
+        4.0 * se < 0.05 * analytic,
+        "se {se} too loose for {analytic}"
+    );
 }
 
 #[test]
@@ -116,7 +119,11 @@ fn straight_through_is_one_hot_forward_and_softmax_backward() {
     let logits = t3(&logits_v, [1, 1, 4], &d).require_grad();
     let z = straight_through(logits.clone(), t3(&gumbel_v, [1, 1, 4], &d));
     let zv = net::read(z.clone().detach()).unwrap();
-    assert_eq!(zv, vec![1.0, 0.0, 0.0, 0.0], "forward must be exactly one-hot");
+    assert_eq!(
+        zv,
+        vec![1.0, 0.0, 0.0, 0.0],
+        "forward must be exactly one-hot"
+    );
 
     let loss = (z * t3(&w, [1, 1, 4], &d)).sum();
     let grads = loss.backward();
@@ -284,10 +291,7 @@ fn same_seed_gives_identical_bits_and_another_seed_does_not() {
             a.epochs.iter().map(strip).collect::<Vec<_>>(),
             b.epochs.iter().map(strip).collect::<Vec<_>>()
         );
-        let other = ModelConfig {
-            seed: 12,
-            ..config
-        };
+        let other = ModelConfig { seed: 12, ..config };
         let c = fit(&data, &meta, &other, &NoProgress).unwrap();
         let tc = tensors_of(&c.model);
         assert_ne!(
@@ -311,7 +315,10 @@ fn save_then_load_predicts_the_same_bits() {
         assert_eq!(back.model_file(), model.model_file());
         assert_eq!(back.env(), Some("LinearGaussian"));
 
-        let sample = |m: &LatentModel| m.sample(obs, act, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+        let sample = |m: &LatentModel| {
+            m.sample(obs, act, &mut ChaCha8Rng::seed_from_u64(4))
+                .unwrap()
+        };
         let (s1, s2) = (sample(&model), sample(&back));
         assert_eq!(bits(&s1.next_obs), bits(&s2.next_obs));
         assert_eq!(bits(&s1.reward), bits(&s2.reward));
@@ -350,7 +357,10 @@ fn save_then_load_predicts_the_same_bits() {
         // Readable names, PyTorch layout: [out, in].
         let st_bytes = std::fs::read(dir.join(checkpoint::WEIGHTS_FILE)).unwrap();
         let st = safetensors::SafeTensors::deserialize(&st_bytes).unwrap();
-        assert_eq!(st.tensor("prior.layers.0.weight").unwrap().shape(), &[16, 5]);
+        assert_eq!(
+            st.tensor("prior.layers.0.weight").unwrap().shape(),
+            &[16, 5]
+        );
         assert_eq!(st.tensor("decoder.log_std").unwrap().shape(), &[3]);
         // Saving again into the existing directory replaces both files.
         back.save(&dir).unwrap();
@@ -373,7 +383,13 @@ fn load_refuses_missing_corrupt_and_mismatched_files() {
     let e = loaded.check_dims("data.parquet", 17, 6).unwrap_err();
     let msg = e.to_string();
     assert!(e.is_bad_input());
-    for part in ["data.parquet", "obs_dim 17", "act_dim 6", "obs_dim 3", "act_dim 2"] {
+    for part in [
+        "data.parquet",
+        "obs_dim 17",
+        "act_dim 6",
+        "obs_dim 3",
+        "act_dim 2",
+    ] {
         assert!(msg.contains(part), "{msg}");
     }
     loaded.check_dims("data.parquet", 3, 2).unwrap();
@@ -392,11 +408,17 @@ fn load_refuses_missing_corrupt_and_mismatched_files() {
 
     std::fs::write(&weights, &good_weights[..good_weights.len() / 2]).unwrap();
     let m = load_err();
-    assert!(m.contains("model.safetensors") && m.contains("not a readable"), "{m}");
+    assert!(
+        m.contains("model.safetensors") && m.contains("not a readable"),
+        "{m}"
+    );
 
     std::fs::remove_file(&weights).unwrap();
     let m = load_err();
-    assert!(m.contains("model.safetensors") && m.contains("missing"), "{m}");
+    assert!(
+        m.contains("model.safetensors") && m.contains("missing"),
+        "{m}"
+    );
     std::fs::write(&weights, &good_weights).unwrap();
 
     // model.json says obs_dim 4: the weights no longer fit.
@@ -409,7 +431,9 @@ fn load_refuses_missing_corrupt_and_mismatched_files() {
     std::fs::write(&json, serde_json::to_string(&file).unwrap()).unwrap();
     let m = load_err();
     assert!(
-        m.contains("model.safetensors") && m.contains("prior.layers.0.weight") && m.contains("obs_dim 4"),
+        m.contains("model.safetensors")
+            && m.contains("prior.layers.0.weight")
+            && m.contains("obs_dim 4"),
         "{m}"
     );
 
@@ -417,11 +441,17 @@ fn load_refuses_missing_corrupt_and_mismatched_files() {
     let m = load_err();
     assert!(m.contains("model.json") && m.contains("not a valid"), "{m}");
 
-    std::fs::write(&json, good_json.replace("\"format_version\": 1", "\"format_version\": 9")).unwrap();
+    std::fs::write(
+        &json,
+        good_json.replace("\"format_version\": 1", "\"format_version\": 9"),
+    )
+    .unwrap();
     let m = load_err();
     assert!(m.contains("format_version 9"), "{m}");
 
-    let m = LatentModel::load(&tmp.path().join("nope")).unwrap_err().to_string();
+    let m = LatentModel::load(&tmp.path().join("nope"))
+        .unwrap_err()
+        .to_string();
     assert!(m.contains("not a model directory"), "{m}");
 }
 
@@ -447,7 +477,10 @@ fn fit_refuses_bad_data() {
         batch_size: 0,
         ..config
     };
-    assert!(matches!(fit(&data, &meta, &bad, &NoProgress), Err(Error::Config(_))));
+    assert!(matches!(
+        fit(&data, &meta, &bad, &NoProgress),
+        Err(Error::Config(_))
+    ));
 }
 
 #[test]
@@ -463,7 +496,11 @@ fn early_stopping_keeps_the_best_epoch() {
         ..small(LatentKind::Gaussian)
     };
     let out = fit(&data, &meta, &config, &NoProgress).unwrap();
-    let vals: Vec<f64> = out.epochs.iter().map(|e| e.val.unwrap().terms.elbo).collect();
+    let vals: Vec<f64> = out
+        .epochs
+        .iter()
+        .map(|e| e.val.unwrap().terms.elbo)
+        .collect();
     let best = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     assert_eq!(vals[out.best_epoch - 1], best);
     assert!(out.stopped_early, "{vals:?}");
@@ -471,8 +508,14 @@ fn early_stopping_keeps_the_best_epoch() {
     // The returned model is the best epoch's: its validation ELBO is the best.
     let (_, val_rows, _) =
         super::fit::split(&data, config.validation_fraction, config.seed).unwrap();
-    let v = super::fit::evaluate(out.model.networks(), &data, &val_rows, out.model.normaliser(), &config)
-        .unwrap();
+    let v = super::fit::evaluate(
+        out.model.networks(),
+        &data,
+        &val_rows,
+        out.model.normaliser(),
+        &config,
+    )
+    .unwrap();
     assert_eq!(v.terms.elbo, best);
 }
 
@@ -547,11 +590,7 @@ fn elbo_steps_per_second() {
             ..Default::default()
         };
         let out = fit(&data, &meta, &config, &NoProgress).unwrap();
-        let rates: Vec<f64> = out
-            .epochs
-            .iter()
-            .map(|e| 100.0 / e.train_seconds)
-            .collect();
+        let rates: Vec<f64> = out.epochs.iter().map(|e| 100.0 / e.train_seconds).collect();
         eprintln!(
             "{name}: {:.1} / {:.1} / {:.1} ELBO steps/s (3 epochs of 100 steps, batch 256, {} threads)",
             rates[0],
