@@ -135,7 +135,7 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 pub fn inference_device() -> Device {
     #[cfg(feature = "gpu")]
     {
-        Device::cuda(0)
+        Device::cuda(0usize)
     }
     #[cfg(not(feature = "gpu"))]
     {
