@@ -83,6 +83,9 @@ pub fn straight_through(logits: Tensor<3>, gumbel: Tensor<3>) -> Tensor<3> {
 
 /// A distribution over z for a batch: what the prior or posterior head
 /// says.
+// Tensor handles are large (burn's type-erased dispatch); a `Latent` lives
+// for one batch, so boxing would buy nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone)]
 pub enum Latent {
     /// `[B, L]` each; `log_std` already clamped.

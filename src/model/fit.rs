@@ -74,9 +74,10 @@ pub struct ValMetrics {
     /// q(z_k|s,a,s') with K = `eval_samples` draws from q (a lower bound
     /// that tightens as K grows; K = 1 is the ELBO's state part).
     pub log_likelihood: f64,
-    /// Mean over rows and dimensions of (ŝ' − s')², raw units, with ŝ' = s
-    /// + the decoder's mean delta averaged over `eval_samples` draws of z
-    /// from the prior (the model's one-step prediction; q is not used).
+    /// Mean over rows and dimensions of (ŝ' − s')², raw units, with ŝ' the
+    /// state plus the decoder's mean delta averaged over `eval_samples`
+    /// draws of z from the prior (the model's one-step prediction; q is
+    /// not used).
     pub next_obs_mse: f64,
     /// Mean of (r̂ − r)², raw units, r̂ as for `next_obs_mse`.
     pub reward_mse: f64,

@@ -90,7 +90,8 @@ fn categorical_kl_matches_a_direct_sum() {
         let s: f64 = e.iter().sum();
         e.into_iter().map(|x| x / s).collect::<Vec<f64>>()
     };
-    for row in 0..b {
+    assert_eq!(kl.len(), b);
+    for (row, &got) in kl.iter().enumerate() {
         let mut direct = 0.0;
         for cat in 0..k {
             let at = (row * k + cat) * c;
@@ -102,9 +103,8 @@ fn categorical_kl_matches_a_direct_sum() {
                 .sum::<f64>();
         }
         assert!(
-            (kl[row] as f64 - direct).abs() < 1e-5,
-            "row {row}: {} vs {direct}",
-            kl[row]
+            (got as f64 - direct).abs() < 1e-5,
+            "row {row}: {got} vs {direct}"
         );
         assert!(direct > 0.01);
     }
