@@ -600,3 +600,9 @@ fn elbo_steps_per_second() {
         );
     }
 }
+
+#[test]
+fn the_model_can_be_shared_between_threads() {
+    fn send_sync<T: Send + Sync>() {}
+    send_sync::<LatentModel>();
+}
