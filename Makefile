@@ -25,7 +25,7 @@ build: setup-system
 
 ## The main job: the example pipeline on a log shipped in datasets/, ending in a report.
 demo: build
-	target/debug/lvrep run pipelines/ingest-example.toml
+	$(CARGO) run --locked --quiet -- run pipelines/ingest-example.toml
 
 lint: setup-system
 	$(CARGO) fmt --check

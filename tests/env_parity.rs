@@ -102,13 +102,17 @@ fn segments(id: EnvId, min_steps: usize, min_ends: usize) -> Vec<Segment> {
 fn collect_logged_states(id: EnvId) -> Vec<(Vec<f64>, Vec<f64>)> {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("log.mcap");
-    let status = common::lvrep(dir.path())
+    let out = common::lvrep(dir.path())
         .args(["collect", "--env", id.name(), "--policy", "random"])
         .args(["--episodes", "2", "--seed", "7", "--out"])
         .arg(&log)
-        .status()
+        .output()
         .unwrap();
-    assert!(status.success(), "lvrep collect failed for {id}");
+    assert!(
+        out.status.success(),
+        "lvrep collect failed for {id}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let mut states = Vec::new();
     lvrep::io::mcap::read_topics(
         &log,

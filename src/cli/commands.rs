@@ -269,24 +269,7 @@ fn evaluate(g: &Global, bars: &Bars, a: EvaluateArgs) -> Result<()> {
     // as itself before the cache hashes its files.
     let source: crate::policy::PolicySource = a.policy.parse().map_err(UsageError)?;
     crate::policy::Policy::load(&source, &crate::sim::target(&crate::sim::env_spec(env)?))?;
-    let cache = crate::cache::Cache::open(&g.cache_dir)
-        .with_context(|| format!("opening the cache {}", g.cache_dir.display()))?;
-    let root = std::env::current_dir().context("reading the working directory")?;
-    let job = crate::pipeline::StageJob {
-        pipeline: "evaluate",
-        name: "evaluate",
-        stage: &stage,
-        root: &root,
-        force: a.force,
-        explain: false,
-    };
-    // The stage's own error, without the `stage `evaluate`:` the runner
-    // prefixes (there is no pipeline here to name a stage of).
-    let outcome =
-        crate::pipeline::run_stage(&cache, &job, &[], bars, &mut |_| {}).map_err(|e| match e {
-            crate::pipeline::Error::Run { source, .. } => anyhow::Error::from(source),
-            other => anyhow::Error::from(other),
-        })?;
+    let outcome = run_alone(g, bars, "evaluate", &stage, a.force)?;
     let from = outcome.dir.join(REPORT_FILE);
     copy_atomic(&from, &a.out)?;
     let r = &outcome.summary;
@@ -327,22 +310,7 @@ fn fit(g: &Global, bars: &Bars, a: FitArgs) -> Result<()> {
         model,
     };
     let stage = FitStage::new("fit", &config)?;
-    let cache = crate::cache::Cache::open(&g.cache_dir)
-        .with_context(|| format!("opening the cache {}", g.cache_dir.display()))?;
-    let root = std::env::current_dir().context("reading the working directory")?;
-    let job = crate::pipeline::StageJob {
-        pipeline: "fit",
-        name: "fit",
-        stage: &stage,
-        root: &root,
-        force: a.force,
-        explain: false,
-    };
-    let outcome =
-        crate::pipeline::run_stage(&cache, &job, &[], bars, &mut |_| {}).map_err(|e| match e {
-            crate::pipeline::Error::Run { source, .. } => anyhow::Error::from(source),
-            other => anyhow::Error::from(other),
-        })?;
+    let outcome = run_alone(g, bars, "fit", &stage, a.force)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     for f in [WEIGHTS_FILE, REPORT_FILE, CONFIG_FILE] {
         copy_atomic(&outcome.dir.join(f), &a.out.join(f))?;
@@ -386,6 +354,33 @@ fn fit(g: &Global, bars: &Bars, a: FitArgs) -> Result<()> {
     let note = if outcome.reused { " (cached)" } else { "" };
     println!("wrote {}{note}", a.out.display());
     Ok(())
+}
+
+/// Runs one stage through the cache on its own (a stage command outside a
+/// pipeline), with the stage's own error, without the `stage NAME:` prefix
+/// the runner adds (there is no pipeline here to name a stage of).
+fn run_alone(
+    g: &Global,
+    bars: &Bars,
+    name: &str,
+    stage: &dyn crate::stages::Stage,
+    force: bool,
+) -> Result<crate::pipeline::StageOutcome> {
+    let cache = crate::cache::Cache::open(&g.cache_dir)
+        .with_context(|| format!("opening the cache {}", g.cache_dir.display()))?;
+    let root = std::env::current_dir().context("reading the working directory")?;
+    let job = crate::pipeline::StageJob {
+        pipeline: name,
+        name,
+        stage,
+        root: &root,
+        force,
+        explain: false,
+    };
+    crate::pipeline::run_stage(&cache, &job, &[], bars, &mut |_| {}).map_err(|e| match e {
+        crate::pipeline::Error::Run { source, .. } => anyhow::Error::from(source),
+        other => anyhow::Error::from(other),
+    })
 }
 
 /// Copies `from` to `to` through a temporary file beside `to`.

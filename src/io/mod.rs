@@ -11,6 +11,7 @@ pub mod mcap_write;
 pub mod parquet;
 pub mod protobuf;
 pub mod ros2msg;
+pub mod tensors;
 pub mod value;
 
 pub use value::Value;

@@ -90,22 +90,7 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<BTreeMap<String, Named>> {
         .map_err(|e| bad(format!("not a readable safetensors file: {e}")))?;
     let mut out = BTreeMap::new();
     for (name, t) in st.tensors() {
-        if t.dtype() != Dtype::F32 {
-            return Err(bad(format!(
-                "tensor `{name}` is {:?}, expected F32",
-                t.dtype()
-            )));
-        }
-        let data: Vec<f32> = t
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        if let Some(i) = data.iter().position(|x| !x.is_finite()) {
-            return Err(bad(format!(
-                "tensor `{name}` holds a non-finite value at flat index {i}"
-            )));
-        }
+        let data = crate::io::tensors::finite_f32(&name, &t).map_err(bad)?;
         out.insert(
             name,
             Named {

@@ -297,12 +297,6 @@ pub fn decode_weights(path: &Path, bytes: &[u8], config: &PolicyConfig) -> Resul
         let t = st
             .tensor(&name)
             .map_err(|_| bad(format!("tensor `{name}` is missing")))?;
-        if t.dtype() != Dtype::F32 {
-            return Err(bad(format!(
-                "tensor `{name}` is {:?}, expected F32",
-                t.dtype()
-            )));
-        }
         if t.shape() != shape.as_slice() {
             return Err(bad(format!(
                 "tensor `{name}` has shape {:?}, expected {shape:?} (config.json: obs_dim {}, act_dim {}, hidden {:?})",
@@ -312,16 +306,7 @@ pub fn decode_weights(path: &Path, bytes: &[u8], config: &PolicyConfig) -> Resul
                 config.hidden
             )));
         }
-        let data: Vec<f32> = t
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        if let Some(i) = data.iter().position(|x| !x.is_finite()) {
-            return Err(bad(format!(
-                "tensor `{name}` holds a non-finite value at flat index {i}"
-            )));
-        }
+        let data = crate::io::tensors::finite_f32(&name, &t).map_err(bad)?;
         out.insert(name, Tensor { shape, data });
     }
     Ok(out)
