@@ -57,6 +57,8 @@ pub enum Command {
     Evaluate(EvaluateArgs),
     /// Fit the latent variable model (LV-Rep) to a dataset by maximising the ELBO.
     Fit(FitArgs),
+    /// Compute the pessimistic penalty b(s,a) = α φᵀΣ⁻¹φ of a fitted model over a dataset.
+    Penalty(PenaltyArgs),
 }
 
 #[derive(Debug, Args)]
@@ -151,6 +153,25 @@ pub struct EvaluateArgs {
     #[arg(short, long, default_value = "evaluate.json")]
     pub out: PathBuf,
     /// Rerun even if the cache holds this evaluation.
+    #[arg(long)]
+    pub force: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct PenaltyArgs {
+    /// The dataset (Parquet, as `lvrep ingest` writes it).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// The model directory (as `lvrep fit` writes it).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// The penalty config (TOML, the fields of the `penalty` table of a `penalty` stage); defaults if left out.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The directory to write (penalty.safetensors, penalty.json, penalty.parquet, b_histogram.svg).
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Recompute even if the cache holds this penalty.
     #[arg(long)]
     pub force: bool,
 }

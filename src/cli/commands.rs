@@ -9,7 +9,8 @@ use crate::dataset::{DropCounts, ReadOptions};
 use anyhow::{Context as _, Result};
 
 use super::args::{
-    Cli, CollectArgs, Command, EvaluateArgs, FitArgs, Global, IngestArgs, InspectArgs, RunArgs,
+    Cli, CollectArgs, Command, EvaluateArgs, FitArgs, Global, IngestArgs, InspectArgs, PenaltyArgs,
+    RunArgs,
 };
 use super::progress::Bars;
 
@@ -28,6 +29,7 @@ pub fn dispatch(cli: Cli) -> Result<()> {
         Command::Collect(a) => collect(&g, &bars, a),
         Command::Evaluate(a) => evaluate(&g, &bars, a),
         Command::Fit(a) => fit(&g, &bars, a),
+        Command::Penalty(a) => penalty(&g, &bars, a),
     }
 }
 
@@ -294,14 +296,7 @@ fn fit(g: &Global, bars: &Bars, a: FitArgs) -> Result<()> {
     use crate::model::ModelConfig;
     use crate::model::checkpoint::{CONFIG_FILE, WEIGHTS_FILE};
     use crate::stages::fit::{DataRef, FitConfig, FitStage, REPORT_FILE};
-    let model: ModelConfig = match &a.config {
-        None => ModelConfig::default(),
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .map_err(|e| UsageError(format!("{}: {e}", p.display())))?;
-            toml::from_str(&text).map_err(|e| UsageError(format!("{}: {e}", p.display())))?
-        }
-    };
+    let model: ModelConfig = read_config(a.config.as_deref())?;
     if !a.data.is_file() {
         return Err(UsageError(format!("{}: no such dataset file", a.data.display())).into());
     }
@@ -351,6 +346,70 @@ fn fit(g: &Global, bars: &Bars, a: FitArgs) -> Result<()> {
             num(&r["baselines"]["mean_delta_mse"])
         );
     }
+    let note = if outcome.reused { " (cached)" } else { "" };
+    println!("wrote {}{note}", a.out.display());
+    Ok(())
+}
+
+/// A stage command's `--config` TOML, or the defaults without one.
+fn read_config<T: serde::de::DeserializeOwned + Default>(path: Option<&Path>) -> Result<T> {
+    let Some(p) = path else {
+        return Ok(T::default());
+    };
+    let text =
+        std::fs::read_to_string(p).map_err(|e| UsageError(format!("{}: {e}", p.display())))?;
+    Ok(toml::from_str(&text).map_err(|e| UsageError(format!("{}: {e}", p.display())))?)
+}
+
+/// `lvrep penalty`: the `penalty` stage run through the cache on its own,
+/// then its outputs copied to `--out`.
+fn penalty(g: &Global, bars: &Bars, a: PenaltyArgs) -> Result<()> {
+    use crate::stages::fit::DataRef;
+    use crate::stages::penalty::{
+        FACTOR_FILE, ModelRef, PLOT_FILE, PenaltyStage, PenaltyStageConfig, REPORT_FILE,
+        VALUES_FILE,
+    };
+    if !a.data.is_file() {
+        return Err(UsageError(format!("{}: no such dataset file", a.data.display())).into());
+    }
+    if !a.model.is_dir() {
+        return Err(UsageError(format!("{}: no such model directory", a.model.display())).into());
+    }
+    let config = PenaltyStageConfig {
+        data: DataRef::Path(a.data.clone()),
+        model: ModelRef::Path(a.model.clone()),
+        penalty: read_config(a.config.as_deref())?,
+    };
+    let stage = PenaltyStage::new("penalty", &config)?;
+    let outcome = run_alone(g, bars, "penalty", &stage, a.force)?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    for f in [FACTOR_FILE, VALUES_FILE, PLOT_FILE, REPORT_FILE] {
+        let from = outcome.dir.join(f);
+        if from.exists() {
+            copy_atomic(&from, &a.out.join(f))?;
+        }
+    }
+    let r = &outcome.summary;
+    if g.json {
+        println!(
+            "{}",
+            serde_json::json!({"type": "penalty", "result": r, "data": a.data, "model": a.model,
+                "out": a.out, "reused": outcome.reused, "key": outcome.key})
+        );
+        return Ok(());
+    }
+    let num = |v: &serde_json::Value| v.as_f64().map(|x| format!("{x:.4}")).unwrap_or("-".into());
+    let q = |i: usize| num(&r["b"]["quantiles"][i][1]);
+    println!(
+        "b over {} transitions: mean {}, median {}, 95% {}, max {} (lambda {}, alpha {})",
+        r["b"]["count"],
+        num(&r["b"]["mean"]),
+        q(3),
+        q(5),
+        num(&r["b"]["max"]),
+        r["lambda"],
+        r["alpha"]
+    );
     let note = if outcome.reused { " (cached)" } else { "" };
     println!("wrote {}{note}", a.out.display());
     Ok(())

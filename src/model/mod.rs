@@ -24,7 +24,7 @@ pub mod net;
 pub mod normalise;
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;
 
 use std::path::PathBuf;
 

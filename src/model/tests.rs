@@ -147,6 +147,17 @@ fn straight_through_is_one_hot_forward_and_softmax_backward() {
 /// reward r = s·c + 0.1 a₀: a model that reads (s, a) predicts s' to the
 /// noise; s' = s and s' = s + mean delta cannot.
 fn linear_gaussian(episodes: u32, steps: u32, seed: u64) -> (Transitions, DatasetMeta) {
+    linear_gaussian_with(episodes, steps, seed, 1.0)
+}
+
+/// Linear-Gaussian dynamics under uniform actions in
+/// `[-action_scale, action_scale]²` (also the penalty tests' data).
+pub(crate) fn linear_gaussian_with(
+    episodes: u32,
+    steps: u32,
+    seed: u64,
+    action_scale: f32,
+) -> (Transitions, DatasetMeta) {
     let a = [[0.8f32, 0.3, 0.0], [-0.3, 0.8, 0.1], [0.0, -0.1, 0.9]];
     let b = [[0.5f32, 0.0], [0.0, 0.5], [0.3, -0.3]];
     let c = [1.0f32, -0.5, 0.25];
@@ -155,7 +166,9 @@ fn linear_gaussian(episodes: u32, steps: u32, seed: u64) -> (Transitions, Datase
     for e in 0..episodes {
         let mut s: Vec<f32> = (0..3).map(|_| StandardNormal.sample(&mut rng)).collect();
         for step in 0..steps {
-            let act: Vec<f32> = (0..2).map(|_| 2.0 * rng.random::<f32>() - 1.0).collect();
+            let act: Vec<f32> = (0..2)
+                .map(|_| action_scale * (2.0 * rng.random::<f32>() - 1.0))
+                .collect();
             let next: Vec<f32> = (0..3)
                 .map(|i| {
                     let n: f32 = StandardNormal.sample(&mut rng);
@@ -191,7 +204,7 @@ fn linear_gaussian(episodes: u32, steps: u32, seed: u64) -> (Transitions, Datase
     (t, meta)
 }
 
-fn small(kind: LatentKind) -> ModelConfig {
+pub(crate) fn small(kind: LatentKind) -> ModelConfig {
     ModelConfig {
         kind,
         latent_dim: 4,

@@ -21,6 +21,7 @@
 //! [`sigma`]). This module knows nothing of the CLI or of stages; the inputs
 //! are plain matrices.
 
+pub mod dataset;
 pub mod factor;
 pub mod features;
 pub mod sigma;
@@ -72,6 +73,11 @@ pub enum Error {
         count: u64,
         detail: String,
     },
+    /// The latent model that gives φ.
+    #[error(transparent)]
+    Model(#[from] crate::model::Error),
+    #[error("interrupted")]
+    Interrupted,
 }
 
 impl Error {
@@ -93,6 +99,8 @@ impl Error {
             | Error::Shape(_)
             | Error::NonFinite { .. }
             | Error::Factor { .. } => true,
+            Error::Model(e) => e.is_bad_input(),
+            Error::Interrupted => false,
         }
     }
 }

@@ -147,6 +147,14 @@ fn plot(dir: &Path, o: &StageOutcome, file: &str, alt: &str) -> Result<String, E
     Ok(format!("![{alt}]({name})\n\n"))
 }
 
+/// A stage's summary as a JSON block.
+fn json_section(summary: &serde_json::Value) -> String {
+    format!(
+        "```json\n{}\n```\n\n",
+        serde_json::to_string_pretty(summary).unwrap_or_default()
+    )
+}
+
 /// Writes `report.md` and `metrics.json` for a pipeline run into `dir`;
 /// returns the Markdown file's path.
 pub fn write_pipeline_report(
@@ -183,10 +191,10 @@ pub fn write_pipeline_report(
             "evaluate" => {
                 evaluate_section(&o.summary) + &plot(dir, o, "returns.svg", "return histogram")?
             }
-            _ => format!(
-                "```json\n{}\n```\n\n",
-                serde_json::to_string_pretty(&o.summary).unwrap_or_default()
-            ),
+            "penalty" => {
+                json_section(&o.summary) + &plot(dir, o, "b_histogram.svg", "histogram of b(s,a)")?
+            }
+            _ => json_section(&o.summary),
         };
         md += &format!("Output: `{}`\n\n", o.dir.display());
     }

@@ -19,6 +19,8 @@ pub enum Error {
     #[error(transparent)]
     Model(#[from] crate::model::Error),
     #[error(transparent)]
+    Penalty(#[from] crate::penalty::Error),
+    #[error(transparent)]
     Policy(#[from] crate::policy::Error),
     #[error(transparent)]
     Sim(#[from] crate::sim::Error),
@@ -36,6 +38,7 @@ impl Error {
             Error::Dataset(e) => e.is_bad_input(),
             Error::Io(e) => e.is_bad_input(),
             Error::Model(e) => e.is_bad_input(),
+            Error::Penalty(e) => e.is_bad_input(),
             Error::Policy(e) => e.is_bad_input(),
             Error::Sim(e) => e.is_bad_input(),
             Error::Config { .. } | Error::Missing { .. } => true,
@@ -77,6 +80,7 @@ pub trait Stage: Send + Sync {
 pub mod evaluate;
 pub mod fit;
 pub mod ingest;
+pub mod penalty;
 
 /// Builds a stage of the given kind from its pipeline table: the factory
 /// `lvrep run` hands to the pipeline runner.
@@ -94,9 +98,10 @@ pub fn build(
             name, table, env.seed,
         )?)),
         "fit" => Ok(Box::new(fit::FitStage::from_toml(name, table)?)),
+        "penalty" => Ok(Box::new(penalty::PenaltyStage::from_toml(name, table)?)),
         other => Err(Error::Config {
             stage: name.to_string(),
-            msg: format!("unknown stage kind `{other}` (ingest, fit, evaluate)"),
+            msg: format!("unknown stage kind `{other}` (ingest, fit, penalty, evaluate)"),
         }),
     }
 }

@@ -1,0 +1,215 @@
+//! The penalty of a fitted latent model over a dataset: φ(s,a) for every
+//! row (random Fourier features of p(z|s,a) for LV-Rep-C, its class
+//! probabilities for LV-Rep-D), Σ accumulated in one streaming pass of
+//! batches, factored once, then b(s,a) for every row in a second pass
+//! (φ is recomputed rather than held: n × m doubles would not fit for a
+//! large dataset).
+//!
+//! Monte Carlo features draw their noise from the seed `config.seed + 1`
+//! (ω and the phases use `config.seed`) on the stream of each row's index,
+//! so φ of a row does not depend on the batch size or the thread count.
+
+use faer::Mat;
+
+use super::PenaltyConfig;
+use super::{Accumulator, Error, FeatureMode, Gaussians, Noise, Penalty, Result, RffParams};
+use crate::model::{LatentKind, LatentModel};
+use crate::progress::{Progress, Task, interrupted};
+
+/// Rows per batch of φ.
+pub const BATCH_ROWS: usize = 8192;
+
+/// φ of rows `first_row..` given as row-major `obs` and `act`.
+pub fn features(
+    model: &LatentModel,
+    rff: Option<&(FeatureMode, RffParams)>,
+    obs: &[f32],
+    act: &[f32],
+    first_row: u64,
+) -> Result<Mat<f64>> {
+    match rff {
+        Some((mode, params)) => {
+            let prior = model.prior_gaussian(obs, act)?;
+            let g = Gaussians::new(&prior.mean, &prior.std, prior.latent_dim)?;
+            let noise = Noise {
+                seed: params.seed().wrapping_add(1),
+                first_row,
+            };
+            params.features(*mode, &g, noise)
+        }
+        None => {
+            let probs = model.prior_probs(obs, act)?;
+            let m = model.z_dim();
+            let n = probs.len() / m.max(1);
+            Ok(Mat::from_fn(n, m, |i, j| f64::from(probs[i * m + j])))
+        }
+    }
+}
+
+/// Calls `f(first_row, φ)` for every batch of the rows in `obs`/`act`,
+/// advancing `task` by the rows done.
+fn for_batches(
+    model: &LatentModel,
+    rff: Option<&(FeatureMode, RffParams)>,
+    obs: &[f32],
+    act: &[f32],
+    task: &dyn Task,
+    mut f: impl FnMut(Mat<f64>) -> Result<()>,
+) -> Result<()> {
+    let (od, ad) = (model.obs_dim(), model.act_dim());
+    let n = obs.len() / od.max(1);
+    for start in (0..n).step_by(BATCH_ROWS) {
+        if interrupted() {
+            return Err(Error::Interrupted);
+        }
+        let end = (start + BATCH_ROWS).min(n);
+        let phi = features(
+            model,
+            rff,
+            &obs[start * od..end * od],
+            &act[start * ad..end * ad],
+            start as u64,
+        )?;
+        f(phi)?;
+        task.inc((end - start) as u64);
+    }
+    Ok(())
+}
+
+/// Σ over every (obs, action) row, its factor, and b at every row, in row
+/// order.
+pub fn fit(
+    model: &LatentModel,
+    obs: &[f32],
+    act: &[f32],
+    config: &PenaltyConfig,
+    progress: &dyn Progress,
+) -> Result<(Penalty, Vec<f64>)> {
+    config.validate()?;
+    let rff = match model.kind() {
+        LatentKind::Gaussian => Some((
+            config.features,
+            RffParams::from_config(config, model.z_dim())?,
+        )),
+        LatentKind::Categorical => None,
+    };
+    let m = rff
+        .as_ref()
+        .map_or(model.z_dim(), |(_, p)| p.num_features());
+    let n = obs.len() / model.obs_dim().max(1);
+    let mut acc = Accumulator::new(m);
+    let task = progress.task("Σ = Σ φφᵀ + λI", Some(n as u64));
+    for_batches(model, rff.as_ref(), obs, act, task.as_ref(), |phi| {
+        acc.add(phi.as_ref())
+    })?;
+    task.finish();
+    let penalty = Penalty {
+        factor: acc.finish(config.lambda)?,
+        alpha: config.alpha,
+        form: config.form,
+        rff,
+    };
+    let b = query(model, &penalty, obs, act, progress)?;
+    Ok((penalty, b))
+}
+
+/// b(s,a) of a stored penalty at every (obs, action) row.
+pub fn query(
+    model: &LatentModel,
+    penalty: &Penalty,
+    obs: &[f32],
+    act: &[f32],
+    progress: &dyn Progress,
+) -> Result<Vec<f64>> {
+    let n = obs.len() / model.obs_dim().max(1);
+    let mut b = Vec::with_capacity(n);
+    let task = progress.task("b(s,a)", Some(n as u64));
+    for_batches(
+        model,
+        penalty.rff.as_ref(),
+        obs,
+        act,
+        task.as_ref(),
+        |phi| {
+            b.extend(penalty.b(phi.as_ref())?);
+            Ok(())
+        },
+    )?;
+    task.finish();
+    Ok(b)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::tests::{linear_gaussian_with, small};
+    use crate::progress::NoProgress;
+    use rand::{RngExt, SeedableRng};
+
+    /// Logged actions cover [-0.2, 0.2]²; actions drawn uniformly from the
+    /// whole box [-1, 1]² are mostly far from the data, so their mean b
+    /// must be well above the logged actions' (both latent kinds).
+    fn random_actions_are_penalised_more(kind: LatentKind) {
+        let (data, meta) = linear_gaussian_with(40, 50, 5, 0.2);
+        let model = crate::model::fit(&data, &meta, &small(kind), &NoProgress)
+            .unwrap()
+            .model;
+        let config = PenaltyConfig::default();
+        let (penalty, b) = fit(&model, &data.obs, &data.action, &config, &NoProgress).unwrap();
+        assert_eq!(b.len(), data.len());
+        assert!(b.iter().all(|x| x.is_finite() && *x >= 0.0));
+        // The second pass and a stand-alone query agree bit for bit.
+        let again = query(&model, &penalty, &data.obs, &data.action, &NoProgress).unwrap();
+        assert_eq!(b, again);
+
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let random: Vec<f32> = (0..data.action.len())
+            .map(|_| 2.0 * rng.random::<f32>() - 1.0)
+            .collect();
+        let b_random = query(&model, &penalty, &data.obs, &random, &NoProgress).unwrap();
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let (logged, far) = (mean(&b), mean(&b_random));
+        eprintln!("{kind:?}: mean b logged {logged:.5}, random {far:.5}");
+        assert!(
+            far > 3.0 * logged,
+            "{kind:?}: b at random actions ({far}) must be well above b at logged ones ({logged})"
+        );
+    }
+
+    #[test]
+    fn random_actions_are_penalised_more_gaussian() {
+        random_actions_are_penalised_more(LatentKind::Gaussian);
+    }
+
+    #[test]
+    fn random_actions_are_penalised_more_categorical() {
+        random_actions_are_penalised_more(LatentKind::Categorical);
+    }
+
+    #[test]
+    fn a_query_of_the_first_rows_gives_their_b_from_the_fit() {
+        let (data, meta) = linear_gaussian_with(4, 50, 2, 1.0);
+        let config = small(LatentKind::Gaussian);
+        let model = crate::model::fit(&data, &meta, &config, &NoProgress)
+            .unwrap()
+            .model;
+        let pc = PenaltyConfig {
+            features: FeatureMode::MonteCarlo,
+            ..Default::default()
+        };
+        let (penalty, b) = fit(&model, &data.obs, &data.action, &pc, &NoProgress).unwrap();
+        // Monte Carlo noise follows the row index, so the first 100 rows
+        // queried on their own get the b the fit gave them.
+        let od = model.obs_dim();
+        let ad = model.act_dim();
+        let head = query(
+            &model,
+            &penalty,
+            &data.obs[..100 * od],
+            &data.action[..100 * ad],
+            &NoProgress,
+        )
+        .unwrap();
+        assert_eq!(head, b[..100]);
+    }
+}

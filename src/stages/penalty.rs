@@ -1,0 +1,285 @@
+//! The `penalty` stage: the pessimistic penalty b(s,a) = α φᵀΣ⁻¹φ of a
+//! fitted latent model over a dataset (DESIGN.md 2.3).
+//!
+//! ```toml
+//! [stages.penalty]
+//! kind = "penalty"
+//! data = { stage = "dataset" }      # or a dataset file
+//! model = { stage = "model" }       # or a model directory
+//! [stages.penalty.penalty]          # any PenaltyConfig field; defaults elsewhere
+//! lambda = 1.0
+//! ```
+//! Outputs: `penalty.safetensors` (the Cholesky factor of Σ + λI and the
+//! random-feature parameters), `penalty.json` (their scalars and the
+//! distribution of b over the dataset), `penalty.parquet` (episode, step, b
+//! at every transition) and `b_histogram.svg`. The key holds the resolved
+//! penalty config; the inputs enter by content (files) or by upstream key.
+
+use std::path::{Path, PathBuf};
+
+use arrow::array::{Float64Array, RecordBatch, UInt32Array};
+use arrow::datatypes::{DataType, Field, Schema};
+use serde::{Deserialize, Serialize};
+
+use super::fit::DataRef;
+use super::{Context, Error, Stage};
+use crate::model::LatentModel;
+use crate::model::checkpoint::{CONFIG_FILE, WEIGHTS_FILE};
+use crate::penalty::{PenaltyConfig, PenaltyMeta};
+
+/// The penalty's factor and feature parameters.
+pub const FACTOR_FILE: &str = "penalty.safetensors";
+/// Scalars and the distribution of b.
+pub const REPORT_FILE: &str = "penalty.json";
+/// b at every transition of the dataset.
+pub const VALUES_FILE: &str = "penalty.parquet";
+/// The histogram of b.
+pub const PLOT_FILE: &str = "b_histogram.svg";
+
+/// Where the latent model comes from.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum ModelRef {
+    /// A model directory (`model.json` + `model.safetensors`).
+    Path(PathBuf),
+    /// The output of an upstream `fit` stage.
+    Stage { stage: String },
+}
+
+/// The stage's config, as written in a pipeline file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PenaltyStageConfig {
+    pub data: DataRef,
+    pub model: ModelRef,
+    #[serde(default)]
+    pub penalty: PenaltyConfig,
+}
+
+/// Quantiles, mean and extremes of b over the dataset.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Distribution {
+    pub count: usize,
+    pub mean: f64,
+    pub min: f64,
+    pub max: f64,
+    /// (q, b_q) for q in 0.01, 0.05, 0.25, 0.5, 0.75, 0.95, 0.99 (nearest
+    /// rank).
+    pub quantiles: Vec<(f64, f64)>,
+}
+
+impl Distribution {
+    pub fn of(b: &[f64]) -> Distribution {
+        let mut sorted = b.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        let n = sorted.len();
+        let at = |q: f64| {
+            if n == 0 {
+                f64::NAN
+            } else {
+                sorted[((q * n as f64).ceil() as usize).clamp(1, n) - 1]
+            }
+        };
+        Distribution {
+            count: n,
+            mean: b.iter().sum::<f64>() / n.max(1) as f64,
+            min: at(0.0),
+            max: sorted.last().copied().unwrap_or(f64::NAN),
+            quantiles: [0.01, 0.05, 0.25, 0.5, 0.75, 0.95, 0.99]
+                .into_iter()
+                .map(|q| (q, at(q)))
+                .collect(),
+        }
+    }
+}
+
+/// `penalty.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct PenaltyReport<'a> {
+    pub penalty: &'a PenaltyMeta,
+    pub b: &'a Distribution,
+    pub config: &'a PenaltyConfig,
+}
+
+pub struct PenaltyStage {
+    pub name: String,
+    config: PenaltyStageConfig,
+}
+
+impl PenaltyStage {
+    /// From a `[stages.NAME]` table.
+    pub fn from_toml(name: &str, table: &toml::Table) -> Result<Self, Error> {
+        let config: PenaltyStageConfig =
+            table
+                .clone()
+                .try_into()
+                .map_err(|e: toml::de::Error| Error::Config {
+                    stage: name.to_string(),
+                    msg: e.message().to_string(),
+                })?;
+        Self::new(name, &config)
+    }
+
+    /// From a resolved config; the stand-alone `lvrep penalty` builds one
+    /// this way.
+    pub fn new(name: &str, config: &PenaltyStageConfig) -> Result<Self, Error> {
+        config.penalty.validate().map_err(|e| Error::Config {
+            stage: name.to_string(),
+            msg: e.to_string(),
+        })?;
+        Ok(PenaltyStage {
+            name: name.to_string(),
+            config: config.clone(),
+        })
+    }
+
+    fn upstream_dir(&self, ctx: &Context<'_>, stage: &str) -> Result<PathBuf, Error> {
+        ctx.upstream
+            .get(stage)
+            .cloned()
+            .ok_or_else(|| Error::Missing {
+                stage: self.name.clone(),
+                msg: format!("upstream stage `{stage}` has no output"),
+            })
+    }
+}
+
+fn resolve(root: &Path, p: &Path) -> PathBuf {
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        root.join(p)
+    }
+}
+
+impl Stage for PenaltyStage {
+    fn kind(&self) -> &'static str {
+        "penalty"
+    }
+
+    fn key_config(&self) -> serde_json::Value {
+        serde_json::json!({
+            "penalty": self.config.penalty,
+            "data": match self.config.data {
+                DataRef::Path(_) => "file",
+                DataRef::Stage { .. } => "upstream",
+            },
+            "model": match self.config.model {
+                ModelRef::Path(_) => "directory",
+                ModelRef::Stage { .. } => "upstream",
+            },
+        })
+    }
+
+    fn external_inputs(&self) -> Vec<PathBuf> {
+        let mut v = Vec::new();
+        if let DataRef::Path(p) = &self.config.data {
+            v.push(p.clone());
+        }
+        if let ModelRef::Path(d) = &self.config.model {
+            v.push(d.join(CONFIG_FILE));
+            v.push(d.join(WEIGHTS_FILE));
+        }
+        v
+    }
+
+    fn upstream(&self) -> Vec<String> {
+        let mut v = Vec::new();
+        if let DataRef::Stage { stage } = &self.config.data {
+            v.push(stage.clone());
+        }
+        if let ModelRef::Stage { stage } = &self.config.model {
+            v.push(stage.clone());
+        }
+        v
+    }
+
+    fn run(&self, ctx: &Context<'_>) -> Result<serde_json::Value, Error> {
+        let data_path = match &self.config.data {
+            DataRef::Stage { stage } => self
+                .upstream_dir(ctx, stage)?
+                .join(super::ingest::DATASET_FILE),
+            DataRef::Path(p) => resolve(ctx.root, p),
+        };
+        let model_dir = match &self.config.model {
+            ModelRef::Stage { stage } => self.upstream_dir(ctx, stage)?,
+            ModelRef::Path(p) => resolve(ctx.root, p),
+        };
+        let (_, data) = crate::dataset::parquet::load(&data_path)?;
+        let model = LatentModel::load(&model_dir)?;
+        model.check_dims(&data_path.display().to_string(), data.obs_dim, data.act_dim)?;
+        let (penalty, b) = crate::penalty::dataset::fit(
+            &model,
+            &data.obs,
+            &data.action,
+            &self.config.penalty,
+            ctx.progress,
+        )?;
+        let meta = penalty.save(&ctx.out_dir.join(FACTOR_FILE))?;
+        let dist = Distribution::of(&b);
+        let report = PenaltyReport {
+            penalty: &meta,
+            b: &dist,
+            config: &self.config.penalty,
+        };
+        super::write_json(&ctx.out_dir.join(REPORT_FILE), &report)?;
+        write_values(
+            &ctx.out_dir.join(VALUES_FILE),
+            &data.episode,
+            &data.step,
+            b.clone(),
+        )?;
+        let title = format!("b(s,a) over {} transitions", dist.count);
+        if let Ok(svg) =
+            crate::report::plot::histogram_svg(&b, Some(dist.mean), &title, "b(s,a) (red: mean)")
+        {
+            let p = ctx.out_dir.join(PLOT_FILE);
+            std::fs::write(&p, svg).map_err(|e| Error::Io(crate::io::Error::io(&p, e)))?;
+        }
+        Ok(serde_json::json!({ "b": dist, "lambda": meta.lambda, "alpha": meta.alpha }))
+    }
+}
+
+/// `penalty.parquet`: (episode, step, b) per transition, in dataset order.
+pub fn write_values(path: &Path, episode: &[u32], step: &[u32], b: Vec<f64>) -> Result<(), Error> {
+    let schema = std::sync::Arc::new(Schema::new(vec![
+        Field::new("episode", DataType::UInt32, false),
+        Field::new("step", DataType::UInt32, false),
+        Field::new("b", DataType::Float64, false),
+    ]));
+    let batch = RecordBatch::try_new(
+        schema.clone(),
+        vec![
+            std::sync::Arc::new(UInt32Array::from(episode.to_vec())),
+            std::sync::Arc::new(UInt32Array::from(step.to_vec())),
+            std::sync::Arc::new(Float64Array::from(b)),
+        ],
+    )
+    .map_err(|e| Error::Io(crate::io::Error::invalid(path, e.to_string())))?;
+    crate::io::parquet::write::<Error>(path, schema, &[], [Ok(batch)])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_are_nearest_rank() {
+        let b: Vec<f64> = (1..=100).map(f64::from).collect();
+        let d = Distribution::of(&b);
+        assert_eq!((d.min, d.max, d.mean), (1.0, 100.0, 50.5));
+        assert_eq!(d.quantiles[0], (0.01, 1.0));
+        assert_eq!(d.quantiles[3], (0.5, 50.0));
+        assert_eq!(d.quantiles[6], (0.99, 99.0));
+    }
+
+    #[test]
+    fn unknown_keys_are_refused() {
+        let t: toml::Table = toml::from_str(
+            "data = \"d.parquet\"\nmodel = \"m\"\n[penalty]\nlambda = 1.0\nlamda = 2.0\n",
+        )
+        .unwrap();
+        let e = PenaltyStage::from_toml("p", &t).err().unwrap().to_string();
+        assert!(e.contains("lamda"), "{e}");
+    }
+}

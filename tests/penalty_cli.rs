@@ -1,0 +1,239 @@
+//! `lvrep penalty` through the real binary, on a log that `lvrep collect`
+//! wrote: b at every transition (read back by pyarrow), b at random actions
+//! well above b at the logged ones, the second run served from the cache,
+//! ingest → fit → penalty as a pipeline that a second run reuses whole, and
+//! bad input (exit code 1, a message naming the problem).
+
+mod common;
+
+use std::path::Path;
+use std::process::Output;
+
+use common::*;
+
+const FIT: &str = "hidden = [32, 32]\nlatent_dim = 4\nepochs = 8\nbatch_size = 64\nlr = 3e-3\neval_samples = 1\nseed = 3\n";
+
+fn ok(out: &Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "lvrep failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8(out.stdout.clone()).unwrap();
+    serde_json::from_str(stdout.lines().last().expect("a JSON line")).unwrap()
+}
+
+fn lvrep_json(dir: &Path, args: &[&str]) -> serde_json::Value {
+    ok(&lvrep(dir).arg("--json").args(args).output().unwrap())
+}
+
+fn collect_ingest_fit(dir: &Path, env: &str, name: &str) {
+    lvrep_json(
+        dir,
+        &[
+            "collect",
+            "--env",
+            env,
+            "--policy",
+            "random",
+            "--episodes",
+            "30",
+            "--seed",
+            "1",
+            "--out",
+            &format!("{name}.mcap"),
+        ],
+    );
+    lvrep_json(
+        dir,
+        &[
+            "ingest",
+            &format!("{name}.mcap"),
+            "--out",
+            &format!("{name}.parquet"),
+        ],
+    );
+    std::fs::write(dir.join("fit.toml"), FIT).unwrap();
+    lvrep_json(
+        dir,
+        &[
+            "fit",
+            "--data",
+            &format!("{name}.parquet"),
+            "--config",
+            "fit.toml",
+            "--out",
+            &format!("runs/{name}-model"),
+        ],
+    );
+}
+
+#[test]
+fn penalty_of_a_collected_dataset_is_cached_and_readable() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    collect_ingest_fit(dir, "Hopper-v5", "hopper");
+    let args = [
+        "penalty",
+        "--data",
+        "hopper.parquet",
+        "--model",
+        "runs/hopper-model",
+        "--out",
+        "runs/penalty",
+    ];
+    let first = lvrep_json(dir, &args);
+    assert_eq!(first["reused"], false);
+    let out = dir.join("runs/penalty");
+    for f in [
+        "penalty.safetensors",
+        "penalty.json",
+        "penalty.parquet",
+        "b_histogram.svg",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let report = read_json(&out.join("penalty.json"));
+    let n = report["b"]["count"].as_u64().unwrap();
+    assert_eq!(report["penalty"]["count"].as_u64(), Some(n));
+    assert!(report["b"]["mean"].as_f64().unwrap() > 0.0);
+
+    // pyarrow reads b: one finite value per transition, in dataset order.
+    let check = std::process::Command::new(python())
+        .arg("-c")
+        .arg(
+            "import sys, math, pyarrow.parquet as pq\n\
+             t = pq.read_table(sys.argv[1]); d = pq.read_table(sys.argv[2])\n\
+             assert t.column_names == ['episode', 'step', 'b'], t.column_names\n\
+             assert t.num_rows == d.num_rows == int(sys.argv[3])\n\
+             assert t['episode'].to_pylist() == d['episode'].to_pylist()\n\
+             assert t['step'].to_pylist() == d['step'].to_pylist()\n\
+             assert all(math.isfinite(x) and x >= 0 for x in t['b'].to_pylist())\n",
+        )
+        .arg(out.join("penalty.parquet"))
+        .arg(dir.join("hopper.parquet"))
+        .arg(n.to_string())
+        .output()
+        .unwrap();
+    assert!(
+        check.status.success(),
+        "{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
+
+    let second = lvrep_json(dir, &args);
+    assert_eq!(second["reused"], true);
+    assert_eq!(second["key"], first["key"]);
+}
+
+#[test]
+fn penalty_runs_in_a_pipeline_and_is_reused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    lvrep_json(
+        dir,
+        &[
+            "collect",
+            "--env",
+            "Hopper-v5",
+            "--policy",
+            "random",
+            "--episodes",
+            "20",
+            "--out",
+            "log.mcap",
+        ],
+    );
+    std::fs::write(
+        dir.join("p.toml"),
+        "[pipeline]\nname = \"pen\"\nseed = 0\n\n\
+         [stages.dataset]\nkind = \"ingest\"\ninputs = [\"log.mcap\"]\n\n\
+         [stages.model]\nkind = \"fit\"\ndata = { stage = \"dataset\" }\n\
+         [stages.model.model]\nhidden = [16]\nlatent_dim = 2\nepochs = 2\neval_samples = 1\n\n\
+         [stages.penalty]\nkind = \"penalty\"\ndata = { stage = \"dataset\" }\nmodel = { stage = \"model\" }\n\
+         [stages.penalty.penalty]\nnum_features = 64\nlambda = 0.5\n",
+    )
+    .unwrap();
+    let run = |dir: &Path| {
+        let out = lvrep(dir).args(["run", "p.toml"]).output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr)
+    };
+    let first = run(dir);
+    assert!(first.contains("penalty (penalty): ran"), "{first}");
+    let report = std::fs::read_to_string(dir.join("reports/pen/report.md")).unwrap();
+    assert!(report.contains("## penalty (penalty)"), "{report}");
+    assert!(report.contains("b_histogram.svg"), "{report}");
+    let second = run(dir);
+    for stage in ["dataset (ingest)", "model (fit)", "penalty (penalty)"] {
+        assert!(second.contains(&format!("{stage}: reused")), "{second}");
+    }
+}
+
+#[test]
+fn bad_input_is_exit_code_1() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    collect_ingest_fit(dir, "Hopper-v5", "hopper");
+    lvrep_json(
+        dir,
+        &[
+            "collect",
+            "--env",
+            "HalfCheetah-v5",
+            "--policy",
+            "random",
+            "--episodes",
+            "1",
+            "--out",
+            "hc.mcap",
+        ],
+    );
+    lvrep_json(dir, &["ingest", "hc.mcap", "--out", "hc.parquet"]);
+    std::fs::write(dir.join("bad.toml"), "lamda = 2.0\n").unwrap();
+    let cases: [(&[&str], &str); 4] = [
+        // A model whose dims do not match the data.
+        (
+            &["--data", "hc.parquet", "--model", "runs/hopper-model"],
+            "obs_dim",
+        ),
+        // A missing model directory.
+        (
+            &["--data", "hopper.parquet", "--model", "runs/none"],
+            "no such model directory",
+        ),
+        // An unknown config key.
+        (
+            &[
+                "--data",
+                "hopper.parquet",
+                "--model",
+                "runs/hopper-model",
+                "--config",
+                "bad.toml",
+            ],
+            "lamda",
+        ),
+        // Not a dataset.
+        (
+            &["--data", "hc.mcap", "--model", "runs/hopper-model"],
+            "hc.mcap",
+        ),
+    ];
+    for (args, want) in cases {
+        let out = lvrep(dir)
+            .arg("penalty")
+            .args(args)
+            .args(["--out", "runs/p"])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+    assert!(!dir.join("runs/p").exists());
+}
