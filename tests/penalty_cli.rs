@@ -124,6 +124,44 @@ fn penalty_of_a_collected_dataset_is_cached_and_readable() {
     let second = lvrep_json(dir, &args);
     assert_eq!(second["reused"], true);
     assert_eq!(second["key"], first["key"]);
+
+    // `penalty query` on the same rows gives the same b, bit for bit.
+    let q = lvrep_json(
+        dir,
+        &[
+            "penalty",
+            "query",
+            "--penalty",
+            "runs/penalty",
+            "--data",
+            "hopper.parquet",
+            "--out",
+            "b.parquet",
+        ],
+    );
+    assert_eq!(q["b"], report["b"]);
+    let read_b = |p: &Path| {
+        let f = std::fs::File::open(p).unwrap();
+        let batches = parquet::arrow::arrow_reader::ParquetRecordBatchReader::try_new(f, 1024)
+            .unwrap()
+            .map(|b| b.unwrap())
+            .collect::<Vec<_>>();
+        batches
+            .iter()
+            .flat_map(|b| {
+                let col = b.column_by_name("b").unwrap();
+                let col = col
+                    .as_any()
+                    .downcast_ref::<arrow::array::Float64Array>()
+                    .unwrap();
+                col.values().iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+            })
+            .collect::<Vec<u64>>()
+    };
+    assert_eq!(
+        read_b(&dir.join("b.parquet")),
+        read_b(&out.join("penalty.parquet"))
+    );
 }
 
 #[test]
@@ -236,4 +274,35 @@ fn bad_input_is_exit_code_1() {
         assert!(err.contains(want), "{args:?}: {err}");
     }
     assert!(!dir.join("runs/p").exists());
+
+    // A query on data whose dims differ from the penalty's model.
+    lvrep_json(
+        dir,
+        &[
+            "penalty",
+            "--data",
+            "hopper.parquet",
+            "--model",
+            "runs/hopper-model",
+            "--out",
+            "runs/pen",
+        ],
+    );
+    let out = lvrep(dir)
+        .args([
+            "penalty",
+            "query",
+            "--penalty",
+            "runs/pen",
+            "--data",
+            "hc.parquet",
+            "--out",
+            "b.parquet",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("obs_dim"), "{err}");
+    assert!(!dir.join("b.parquet").exists());
 }

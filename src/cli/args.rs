@@ -158,22 +158,44 @@ pub struct EvaluateArgs {
 }
 
 #[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct PenaltyArgs {
+    #[command(subcommand)]
+    pub query: Option<PenaltyCommand>,
     /// The dataset (Parquet, as `lvrep ingest` writes it).
-    #[arg(long)]
-    pub data: PathBuf,
+    #[arg(long, required = true)]
+    pub data: Option<PathBuf>,
     /// The model directory (as `lvrep fit` writes it).
-    #[arg(long)]
-    pub model: PathBuf,
+    #[arg(long, required = true)]
+    pub model: Option<PathBuf>,
     /// The penalty config (TOML, the fields of the `penalty` table of a `penalty` stage); defaults if left out.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// The directory to write (penalty.safetensors, penalty.json, penalty.parquet, b_histogram.svg).
-    #[arg(short, long)]
-    pub out: PathBuf,
+    /// The directory to write (penalty.safetensors, penalty.json, penalty.parquet, b_histogram.svg, the model).
+    #[arg(short, long, required = true)]
+    pub out: Option<PathBuf>,
     /// Recompute even if the cache holds this penalty.
     #[arg(long)]
     pub force: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum PenaltyCommand {
+    /// b(s,a) of a computed penalty at the (obs, action) rows of any dataset.
+    Query(PenaltyQueryArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct PenaltyQueryArgs {
+    /// A directory `lvrep penalty` wrote.
+    #[arg(long)]
+    pub penalty: PathBuf,
+    /// The dataset whose rows to score (Parquet, in lvrep's schema).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// The Parquet file to write: episode, step, b.
+    #[arg(short, long)]
+    pub out: PathBuf,
 }
 
 #[derive(Debug, Args)]

@@ -10,7 +10,7 @@ use anyhow::{Context as _, Result};
 
 use super::args::{
     Cli, CollectArgs, Command, EvaluateArgs, FitArgs, Global, IngestArgs, InspectArgs, PenaltyArgs,
-    RunArgs,
+    PenaltyCommand, PenaltyQueryArgs, RunArgs,
 };
 use super::progress::Bars;
 
@@ -364,54 +364,104 @@ fn read_config<T: serde::de::DeserializeOwned + Default>(path: Option<&Path>) ->
 /// `lvrep penalty`: the `penalty` stage run through the cache on its own,
 /// then its outputs copied to `--out`.
 fn penalty(g: &Global, bars: &Bars, a: PenaltyArgs) -> Result<()> {
+    use crate::model::checkpoint::{CONFIG_FILE, WEIGHTS_FILE};
     use crate::stages::fit::DataRef;
     use crate::stages::penalty::{
         FACTOR_FILE, ModelRef, PLOT_FILE, PenaltyStage, PenaltyStageConfig, REPORT_FILE,
         VALUES_FILE,
     };
-    if !a.data.is_file() {
-        return Err(UsageError(format!("{}: no such dataset file", a.data.display())).into());
+    if let Some(PenaltyCommand::Query(q)) = a.query {
+        return penalty_query(g, bars, q);
     }
-    if !a.model.is_dir() {
-        return Err(UsageError(format!("{}: no such model directory", a.model.display())).into());
+    // clap requires all three unless `query` is given.
+    let (Some(data), Some(model), Some(out)) = (a.data, a.model, a.out) else {
+        return Err(UsageError("--data, --model and --out are required".into()).into());
+    };
+    if !data.is_file() {
+        return Err(UsageError(format!("{}: no such dataset file", data.display())).into());
+    }
+    if !model.is_dir() {
+        return Err(UsageError(format!("{}: no such model directory", model.display())).into());
     }
     let config = PenaltyStageConfig {
-        data: DataRef::Path(a.data.clone()),
-        model: ModelRef::Path(a.model.clone()),
+        data: DataRef::Path(data.clone()),
+        model: ModelRef::Path(model.clone()),
         penalty: read_config(a.config.as_deref())?,
     };
     let stage = PenaltyStage::new("penalty", &config)?;
     let outcome = run_alone(g, bars, "penalty", &stage, a.force)?;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    for f in [FACTOR_FILE, VALUES_FILE, PLOT_FILE, REPORT_FILE] {
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    // penalty.json last: a reader that finds it finds everything else.
+    for f in [
+        FACTOR_FILE,
+        VALUES_FILE,
+        PLOT_FILE,
+        WEIGHTS_FILE,
+        CONFIG_FILE,
+        REPORT_FILE,
+    ] {
         let from = outcome.dir.join(f);
         if from.exists() {
-            copy_atomic(&from, &a.out.join(f))?;
+            copy_atomic(&from, &out.join(f))?;
         }
     }
     let r = &outcome.summary;
     if g.json {
         println!(
             "{}",
-            serde_json::json!({"type": "penalty", "result": r, "data": a.data, "model": a.model,
-                "out": a.out, "reused": outcome.reused, "key": outcome.key})
+            serde_json::json!({"type": "penalty", "result": r, "data": data, "model": model,
+                "out": out, "reused": outcome.reused, "key": outcome.key})
         );
         return Ok(());
     }
-    let num = |v: &serde_json::Value| v.as_f64().map(|x| format!("{x:.4}")).unwrap_or("-".into());
-    let q = |i: usize| num(&r["b"]["quantiles"][i][1]);
     println!(
-        "b over {} transitions: mean {}, median {}, 95% {}, max {} (lambda {}, alpha {})",
-        r["b"]["count"],
-        num(&r["b"]["mean"]),
-        q(3),
-        q(5),
-        num(&r["b"]["max"]),
+        "{} (lambda {}, alpha {})",
+        b_summary(&r["b"]),
         r["lambda"],
         r["alpha"]
     );
     let note = if outcome.reused { " (cached)" } else { "" };
-    println!("wrote {}{note}", a.out.display());
+    println!("wrote {}{note}", out.display());
+    Ok(())
+}
+
+/// One line on the distribution of b.
+fn b_summary(b: &serde_json::Value) -> String {
+    let num = |v: &serde_json::Value| v.as_f64().map(|x| format!("{x:.4}")).unwrap_or("-".into());
+    format!(
+        "b over {} transitions: mean {}, median {}, 95% {}, max {}",
+        b["count"],
+        num(&b["mean"]),
+        num(&b["quantiles"][3][1]),
+        num(&b["quantiles"][5][1]),
+        num(&b["max"])
+    )
+}
+
+/// `lvrep penalty query`: b of a computed penalty at another dataset's rows.
+fn penalty_query(g: &Global, bars: &Bars, a: PenaltyQueryArgs) -> Result<()> {
+    if !a.penalty.is_dir() {
+        return Err(UsageError(format!(
+            "{}: no such penalty directory",
+            a.penalty.display()
+        ))
+        .into());
+    }
+    if !a.data.is_file() {
+        return Err(UsageError(format!("{}: no such dataset file", a.data.display())).into());
+    }
+    let dist = crate::stages::penalty::query(&a.penalty, &a.data, &a.out, bars)?;
+    let b = serde_json::to_value(&dist)?;
+    if g.json {
+        println!(
+            "{}",
+            serde_json::json!({"type": "penalty_query", "b": b, "penalty": a.penalty,
+                "data": a.data, "out": a.out})
+        );
+        return Ok(());
+    }
+    println!("{}", b_summary(&b));
+    println!("wrote {}", a.out.display());
     Ok(())
 }
 

@@ -12,7 +12,9 @@
 //! Outputs: `penalty.safetensors` (the Cholesky factor of Σ + λI and the
 //! random-feature parameters), `penalty.json` (their scalars and the
 //! distribution of b over the dataset), `penalty.parquet` (episode, step, b
-//! at every transition) and `b_histogram.svg`. The key holds the resolved
+//! at every transition), `b_histogram.svg`, and a copy of the model's
+//! `model.json` + `model.safetensors`, so the directory alone answers
+//! [`query`] for any other dataset. The key holds the resolved
 //! penalty config; the inputs enter by content (files) or by upstream key.
 
 use std::path::{Path, PathBuf};
@@ -216,6 +218,10 @@ impl Stage for PenaltyStage {
             ctx.progress,
         )?;
         let meta = penalty.save(&ctx.out_dir.join(FACTOR_FILE))?;
+        for f in [WEIGHTS_FILE, CONFIG_FILE] {
+            let (from, to) = (model_dir.join(f), ctx.out_dir.join(f));
+            std::fs::copy(&from, &to).map_err(|e| Error::Io(crate::io::Error::io(&from, e)))?;
+        }
         let dist = Distribution::of(&b);
         let report = PenaltyReport {
             penalty: &meta,
@@ -257,6 +263,33 @@ pub fn write_values(path: &Path, episode: &[u32], step: &[u32], b: Vec<f64>) -> 
     )
     .map_err(|e| Error::Io(crate::io::Error::invalid(path, e.to_string())))?;
     crate::io::parquet::write::<Error>(path, schema, &[], [Ok(batch)])
+}
+
+/// b(s,a) at every (obs, action) row of the dataset `data`, from the
+/// penalty directory `dir` (a `penalty` stage's output, with its model);
+/// writes (episode, step, b) to `out` and returns b's distribution.
+pub fn query(
+    dir: &Path,
+    data: &Path,
+    out: &Path,
+    progress: &dyn crate::progress::Progress,
+) -> Result<Distribution, Error> {
+    let report_path = dir.join(REPORT_FILE);
+    let bad = |msg: String| Error::Io(crate::io::Error::invalid(&report_path, msg));
+    let text = std::fs::read_to_string(&report_path)
+        .map_err(|e| Error::Io(crate::io::Error::io(&report_path, e)))?;
+    let report: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| bad(format!("not JSON: {e}")))?;
+    let meta: PenaltyMeta = serde_json::from_value(report["penalty"].clone())
+        .map_err(|e| bad(format!("field `penalty`: {e}")))?;
+    let penalty = crate::penalty::Penalty::load(&dir.join(FACTOR_FILE), &meta)?;
+    let model = LatentModel::load(dir)?;
+    let (_, t) = crate::dataset::parquet::load(data)?;
+    model.check_dims(&data.display().to_string(), t.obs_dim, t.act_dim)?;
+    let b = crate::penalty::dataset::query(&model, &penalty, &t.obs, &t.action, progress)?;
+    let dist = Distribution::of(&b);
+    write_values(out, &t.episode, &t.step, b)?;
+    Ok(dist)
 }
 
 #[cfg(test)]
