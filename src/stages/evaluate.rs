@@ -76,14 +76,7 @@ pub struct EvaluateStage {
 impl EvaluateStage {
     /// From a `[stages.NAME]` table; `seed` is the pipeline's.
     pub fn from_toml(name: &str, table: &toml::Table, seed: u64) -> Result<Self, Error> {
-        let config: EvaluateConfig =
-            table
-                .clone()
-                .try_into()
-                .map_err(|e: toml::de::Error| Error::Config {
-                    stage: name.to_string(),
-                    msg: e.message().to_string(),
-                })?;
+        let config: EvaluateConfig = super::parse_table(name, table)?;
         Self::new(name, &config, seed)
     }
 
@@ -171,7 +164,7 @@ impl Stage for EvaluateStage {
                 })?;
                 PolicySource::Dir(crate::policy::policy_dir_in(dir))
             }
-            (_, Some(PolicySource::Dir(d))) => PolicySource::Dir(resolve(ctx.root, &d)),
+            (_, Some(PolicySource::Dir(d))) => PolicySource::Dir(super::resolve(ctx.root, &d)),
             (_, Some(PolicySource::Random)) | (_, None) => PolicySource::Random,
         };
         let env = crate::sim::env_spec(self.env)?;
@@ -187,14 +180,6 @@ impl Stage for EvaluateStage {
             stage: self.name.clone(),
             msg: format!("cannot encode the report: {e}"),
         })
-    }
-}
-
-fn resolve(root: &Path, p: &Path) -> PathBuf {
-    if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        root.join(p)
     }
 }
 

@@ -15,7 +15,7 @@
 //! seed among them); the dataset enters as its file's hash or as the
 //! upstream stage's key, never as a path.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
@@ -78,14 +78,7 @@ pub struct FitStage {
 impl FitStage {
     /// From a `[stages.NAME]` table.
     pub fn from_toml(name: &str, table: &toml::Table) -> Result<Self, Error> {
-        let config: FitConfig =
-            table
-                .clone()
-                .try_into()
-                .map_err(|e: toml::de::Error| Error::Config {
-                    stage: name.to_string(),
-                    msg: e.message().to_string(),
-                })?;
+        let config: FitConfig = super::parse_table(name, table)?;
         Self::new(name, &config)
     }
 
@@ -153,7 +146,7 @@ impl Stage for FitStage {
                     msg: format!("upstream stage `{stage}` has no output"),
                 })?
                 .join(super::ingest::DATASET_FILE),
-            DataRef::Path(p) => resolve(ctx.root, p),
+            DataRef::Path(p) => super::resolve(ctx.root, p),
         };
         let (meta, data) = crate::dataset::parquet::load(&path)?;
         let out = crate::model::fit(&data, &meta, &self.model, ctx.progress)?;
@@ -170,13 +163,5 @@ impl Stage for FitStage {
             "baselines": out.baselines,
             "split": out.split,
         }))
-    }
-}
-
-fn resolve(root: &Path, p: &Path) -> PathBuf {
-    if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        root.join(p)
     }
 }

@@ -47,14 +47,7 @@ pub struct IngestStage {
 
 impl IngestStage {
     pub fn from_toml(name: &str, table: &toml::Table, root: &Path) -> Result<Self, Error> {
-        let config: IngestConfig =
-            table
-                .clone()
-                .try_into()
-                .map_err(|e: toml::de::Error| Error::Config {
-                    stage: name.to_string(),
-                    msg: e.message().to_string(),
-                })?;
+        let config: IngestConfig = super::parse_table(name, table)?;
         if config.inputs.is_empty() {
             return Err(Error::Config {
                 stage: name.to_string(),

@@ -106,6 +106,30 @@ pub fn build(
     }
 }
 
+/// A stage's `[stages.NAME]` table as its config type (unknown keys are
+/// errors, if the type says so), with the stage named in the error.
+pub fn parse_table<T: serde::de::DeserializeOwned>(
+    name: &str,
+    table: &toml::Table,
+) -> Result<T, Error> {
+    table
+        .clone()
+        .try_into()
+        .map_err(|e: toml::de::Error| Error::Config {
+            stage: name.to_string(),
+            msg: e.message().to_string(),
+        })
+}
+
+/// A config path as given, or under `root` when relative.
+pub fn resolve(root: &Path, p: &Path) -> PathBuf {
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        root.join(p)
+    }
+}
+
 /// Writes a value as pretty JSON into a stage output.
 pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), Error> {
     let text = serde_json::to_string_pretty(value).map_err(|e| Error::Config {

@@ -111,14 +111,7 @@ pub struct PenaltyStage {
 impl PenaltyStage {
     /// From a `[stages.NAME]` table.
     pub fn from_toml(name: &str, table: &toml::Table) -> Result<Self, Error> {
-        let config: PenaltyStageConfig =
-            table
-                .clone()
-                .try_into()
-                .map_err(|e: toml::de::Error| Error::Config {
-                    stage: name.to_string(),
-                    msg: e.message().to_string(),
-                })?;
+        let config: PenaltyStageConfig = super::parse_table(name, table)?;
         Self::new(name, &config)
     }
 
@@ -143,14 +136,6 @@ impl PenaltyStage {
                 stage: self.name.clone(),
                 msg: format!("upstream stage `{stage}` has no output"),
             })
-    }
-}
-
-fn resolve(root: &Path, p: &Path) -> PathBuf {
-    if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        root.join(p)
     }
 }
 
@@ -201,11 +186,11 @@ impl Stage for PenaltyStage {
             DataRef::Stage { stage } => self
                 .upstream_dir(ctx, stage)?
                 .join(super::ingest::DATASET_FILE),
-            DataRef::Path(p) => resolve(ctx.root, p),
+            DataRef::Path(p) => super::resolve(ctx.root, p),
         };
         let model_dir = match &self.config.model {
             ModelRef::Stage { stage } => self.upstream_dir(ctx, stage)?,
-            ModelRef::Path(p) => resolve(ctx.root, p),
+            ModelRef::Path(p) => super::resolve(ctx.root, p),
         };
         let (_, data) = crate::dataset::parquet::load(&data_path)?;
         let model = LatentModel::load(&model_dir)?;
