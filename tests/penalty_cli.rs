@@ -306,3 +306,108 @@ fn bad_input_is_exit_code_1() {
     assert!(err.contains("obs_dim"), "{err}");
     assert!(!dir.join("b.parquet").exists());
 }
+
+/// On a log of one policy's actions (a seeded random-weight policy from
+/// `tests/python/make_policy.py`, small noise), uniformly random actions at
+/// the same states are far from the data: their mean b must be well above
+/// the logged actions' mean b.
+#[test]
+fn random_actions_get_a_larger_penalty_than_the_logged_ones() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let made = std::process::Command::new(python())
+        .arg(root().join("tests/python/make_policy.py"))
+        .arg(dir.join("pol"))
+        .args([
+            "--obs-dim",
+            "11",
+            "--act-dim",
+            "3",
+            "--hidden",
+            "32",
+            "--seed",
+            "1",
+        ])
+        .args(["--env", "Hopper-v5"])
+        .output()
+        .unwrap();
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    lvrep_json(
+        dir,
+        &[
+            "collect",
+            "--env",
+            "Hopper-v5",
+            "--policy",
+            "pol",
+            "--episodes",
+            "40",
+            "--noise",
+            "0.05",
+            "--out",
+            "pol.mcap",
+        ],
+    );
+    lvrep_json(dir, &["ingest", "pol.mcap", "--out", "pol.parquet"]);
+    std::fs::write(dir.join("fit.toml"), FIT).unwrap();
+    lvrep_json(
+        dir,
+        &[
+            "fit",
+            "--data",
+            "pol.parquet",
+            "--config",
+            "fit.toml",
+            "--out",
+            "model",
+        ],
+    );
+    let logged = lvrep_json(
+        dir,
+        &[
+            "penalty",
+            "--data",
+            "pol.parquet",
+            "--model",
+            "model",
+            "--out",
+            "pen",
+        ],
+    );
+
+    // The same states with uniform actions in the action box [-1, 1]³.
+    let (meta, mut t) = lvrep::dataset::parquet::load(&dir.join("pol.parquet")).unwrap();
+    let mut x = 0.37f32;
+    for a in t.action.iter_mut() {
+        x = (x * 7.31 + 0.417).fract();
+        *a = 2.0 * x - 1.0;
+    }
+    lvrep::dataset::parquet::write(&dir.join("rand.parquet"), &meta, &t).unwrap();
+    let random = lvrep_json(
+        dir,
+        &[
+            "penalty",
+            "query",
+            "--penalty",
+            "pen",
+            "--data",
+            "rand.parquet",
+            "--out",
+            "b.parquet",
+        ],
+    );
+    let b_logged = logged["result"]["b"]["mean"].as_f64().unwrap();
+    let b_random = random["b"]["mean"].as_f64().unwrap();
+    println!(
+        "{} transitions: mean b logged {b_logged:.3e}, random {b_random:.3e}",
+        t.len()
+    );
+    assert!(
+        b_random > 3.0 * b_logged,
+        "b at random actions ({b_random}) must be well above b at logged ones ({b_logged})"
+    );
+}
