@@ -71,14 +71,7 @@ impl Error {
     /// unreadable input file) rather than the cache's or the system's.
     pub fn is_bad_input(&self) -> bool {
         match self {
-            Error::Input { source, .. } => matches!(
-                source.kind(),
-                std::io::ErrorKind::NotFound
-                    | std::io::ErrorKind::InvalidData
-                    | std::io::ErrorKind::PermissionDenied
-                    | std::io::ErrorKind::IsADirectory
-                    | std::io::ErrorKind::NotADirectory
-            ),
+            Error::Input { source, .. } => crate::io::is_bad_input_kind(source.kind()),
             Error::Io { .. } | Error::Json { .. } => false,
         }
     }

@@ -340,14 +340,7 @@ impl Pending {
 /// Writes a file by way of a temporary file in the same directory, so a
 /// reader sees the old content or the new, never a mix.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| Error::io(dir, e))?;
-    tmp.write_all(bytes).map_err(|e| Error::io(tmp.path(), e))?;
-    tmp.as_file()
-        .sync_all()
-        .map_err(|e| Error::io(tmp.path(), e))?;
-    tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
-    Ok(())
+    crate::io::write_atomic(path, bytes).map_err(|(p, e)| Error::io(&p, e))
 }
 
 fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {

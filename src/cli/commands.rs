@@ -499,12 +499,9 @@ fn copy_atomic(from: &Path, to: &Path) -> Result<()> {
         _ => Path::new("."),
     };
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let tmp = tempfile::NamedTempFile::new_in(dir)
-        .with_context(|| format!("writing into {}", dir.display()))?;
-    std::fs::copy(from, tmp.path()).with_context(|| format!("copying {}", from.display()))?;
-    tmp.persist(to)
-        .with_context(|| format!("writing {}", to.display()))?;
-    Ok(())
+    let bytes = std::fs::read(from).with_context(|| format!("reading {}", from.display()))?;
+    crate::io::write_atomic(to, &bytes)
+        .map_err(|(p, e)| anyhow::Error::from(e).context(format!("writing {}", p.display())))
 }
 
 /// The human form of an `evaluate.json` (also used in reports).

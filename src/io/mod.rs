@@ -68,14 +68,7 @@ impl Error {
     /// system's (a missing file counts as input; a failing disk does not).
     pub fn is_bad_input(&self) -> bool {
         match self {
-            Error::Io { source, .. } => matches!(
-                source.kind(),
-                std::io::ErrorKind::NotFound
-                    | std::io::ErrorKind::InvalidData
-                    | std::io::ErrorKind::UnexpectedEof
-                    | std::io::ErrorKind::IsADirectory
-                    | std::io::ErrorKind::PermissionDenied
-            ),
+            Error::Io { source, .. } => is_bad_input_kind(source.kind()),
             Error::Invalid { .. } | Error::Decode(_) => true,
             Error::Parquet { .. } | Error::Arrow { .. } => false,
         }
@@ -83,6 +76,47 @@ impl Error {
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// True for the I/O failures that are the input's fault: a path that is
+/// missing, of the wrong kind or not readable, or a file cut short or not
+/// what it claims (a failing disk or a full one is not). Every module's
+/// `is_bad_input` asks this of its I/O errors.
+pub fn is_bad_input_kind(kind: std::io::ErrorKind) -> bool {
+    use std::io::ErrorKind::*;
+    matches!(
+        kind,
+        NotFound | InvalidData | UnexpectedEof | IsADirectory | NotADirectory | PermissionDenied
+    )
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same directory
+/// (mode 0666 before the umask, fsynced, then renamed), so a reader sees
+/// the old file or the new one, never a mix. The error names the path that
+/// failed (the directory, the temporary file or `path`).
+pub fn write_atomic(
+    path: &Path,
+    bytes: &[u8],
+) -> std::result::Result<(), (PathBuf, std::io::Error)> {
+    use std::io::Write;
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let at = |p: &Path| {
+        let p = p.to_path_buf();
+        move |e| (p, e)
+    };
+    let mut tmp = tempfile::Builder::new()
+        .prefix(".lvrep-tmp-")
+        .permissions(world_readable())
+        .tempfile_in(dir)
+        .map_err(at(dir))?;
+    tmp.write_all(bytes).map_err(at(tmp.path()))?;
+    tmp.as_file().sync_all().map_err(at(tmp.path()))?;
+    tmp.persist(path)
+        .map_err(|e| (path.to_path_buf(), e.error))?;
+    Ok(())
+}
 
 /// Mode 0666 before the umask, as for any file a program creates: an output
 /// written to a temporary file and renamed would otherwise keep the

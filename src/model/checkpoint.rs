@@ -19,7 +19,6 @@
 //! so a reader never takes a half-written model for a whole one.
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
@@ -102,20 +101,9 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<BTreeMap<String, Named>> {
     Ok(out)
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same
-/// directory, fsynced, then renamed.
+/// [`crate::io::write_atomic`] with this module's error.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".model-")
-        .tempfile_in(dir)
-        .map_err(|e| Error::io(dir, e))?;
-    tmp.write_all(bytes).map_err(|e| Error::io(tmp.path(), e))?;
-    tmp.as_file()
-        .sync_all()
-        .map_err(|e| Error::io(tmp.path(), e))?;
-    tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
-    Ok(())
+    crate::io::write_atomic(path, bytes).map_err(|(p, e)| Error::io(&p, e))
 }
 
 impl LatentModel {

@@ -106,16 +106,11 @@ impl Error {
             | Error::WrongKind { .. }
             | Error::File { .. }
             | Error::Diverged { .. } => true,
-            Error::Io { source, .. } => matches!(
-                source.kind(),
-                std::io::ErrorKind::NotFound
-                    | std::io::ErrorKind::InvalidData
-                    | std::io::ErrorKind::UnexpectedEof
-                    | std::io::ErrorKind::IsADirectory
-                    | std::io::ErrorKind::NotADirectory
-                    | std::io::ErrorKind::PermissionDenied
-                    | std::io::ErrorKind::AlreadyExists
-            ),
+            // AlreadyExists: `save` into an output path that is taken.
+            Error::Io { source, .. } => {
+                crate::io::is_bad_input_kind(source.kind())
+                    || source.kind() == std::io::ErrorKind::AlreadyExists
+            }
             Error::Backend(_) | Error::Interrupted => false,
         }
     }

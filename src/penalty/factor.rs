@@ -14,8 +14,7 @@
 //! it; [`Penalty::load`] reads the tensors against it.
 
 use std::collections::HashMap;
-use std::io::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::{LltError, cholesky_in_place, cholesky_in_place_scratch};
@@ -451,26 +450,7 @@ impl Penalty {
 /// Writes `bytes` to `path` through a temporary file in the same directory
 /// (synced, then renamed), so a reader sees the old file or the new one.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let io = |p: &Path| {
-        let path: PathBuf = p.to_path_buf();
-        move |source| Error::Io { path, source }
-    };
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".penalty-")
-        .permissions(crate::io::world_readable())
-        .tempfile_in(dir)
-        .map_err(io(dir))?;
-    tmp.write_all(bytes).map_err(io(tmp.path()))?;
-    tmp.as_file().sync_all().map_err(io(tmp.path()))?;
-    tmp.persist(path).map_err(|e| Error::Io {
-        path: path.to_path_buf(),
-        source: e.error,
-    })?;
-    Ok(())
+    crate::io::write_atomic(path, bytes).map_err(|(path, source)| Error::Io { path, source })
 }
 
 #[cfg(test)]

@@ -85,15 +85,7 @@ impl Error {
     /// file) rather than the system's.
     pub fn is_bad_input(&self) -> bool {
         match self {
-            Error::Io { source, .. } => matches!(
-                source.kind(),
-                std::io::ErrorKind::NotFound
-                    | std::io::ErrorKind::InvalidData
-                    | std::io::ErrorKind::UnexpectedEof
-                    | std::io::ErrorKind::IsADirectory
-                    | std::io::ErrorKind::NotADirectory
-                    | std::io::ErrorKind::PermissionDenied
-            ),
+            Error::Io { source, .. } => crate::io::is_bad_input_kind(source.kind()),
             Error::Format { .. }
             | Error::Config(_)
             | Error::Shape(_)

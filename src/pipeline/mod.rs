@@ -82,13 +82,7 @@ impl Error {
     /// an input file) rather than ours or the system's.
     pub fn is_bad_input(&self) -> bool {
         match self {
-            Error::Read { source, .. } => matches!(
-                source.kind(),
-                std::io::ErrorKind::NotFound
-                    | std::io::ErrorKind::PermissionDenied
-                    | std::io::ErrorKind::IsADirectory
-                    | std::io::ErrorKind::InvalidData
-            ),
+            Error::Read { source, .. } => crate::io::is_bad_input_kind(source.kind()),
             Error::Parse { .. }
             | Error::Spec { .. }
             | Error::StageSpec { .. }

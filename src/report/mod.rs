@@ -20,18 +20,8 @@ pub enum Error {
 }
 
 fn write_atomic(path: &Path, text: &str) -> Result<(), Error> {
-    let io = |source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let tmp = tempfile::Builder::new()
-        .permissions(crate::io::world_readable())
-        .tempfile_in(dir)
-        .map_err(io)?;
-    std::fs::write(tmp.path(), text).map_err(io)?;
-    tmp.persist(path).map_err(|e| io(e.error))?;
-    Ok(())
+    crate::io::write_atomic(path, text.as_bytes())
+        .map_err(|(path, source)| Error::Io { path, source })
 }
 
 fn num(v: &Json, path: &[&str]) -> Option<f64> {

@@ -214,12 +214,6 @@ impl Stage for PenaltyStage {
             config: &self.config.penalty,
         };
         super::write_json(&ctx.out_dir.join(REPORT_FILE), &report)?;
-        write_values(
-            &ctx.out_dir.join(VALUES_FILE),
-            &data.episode,
-            &data.step,
-            b.clone(),
-        )?;
         let title = format!("b(s,a) over {} transitions", dist.count);
         if let Ok(svg) =
             crate::report::plot::histogram_svg(&b, Some(dist.mean), &title, "b(s,a) (red: mean)")
@@ -227,6 +221,7 @@ impl Stage for PenaltyStage {
             let p = ctx.out_dir.join(PLOT_FILE);
             std::fs::write(&p, svg).map_err(|e| Error::Io(crate::io::Error::io(&p, e)))?;
         }
+        write_values(&ctx.out_dir.join(VALUES_FILE), &data.episode, &data.step, b)?;
         Ok(serde_json::json!({ "b": dist, "lambda": meta.lambda, "alpha": meta.alpha }))
     }
 }
