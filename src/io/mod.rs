@@ -89,6 +89,39 @@ pub fn is_bad_input_kind(kind: std::io::ErrorKind) -> bool {
     )
 }
 
+/// Creates the directory `dir` holding `files` (name, bytes): written into
+/// a temporary directory beside it, then renamed, so `dir` appears whole or
+/// not at all (an existing non-empty `dir` makes the rename fail). The
+/// error names the path that failed.
+pub fn create_dir_atomic(
+    dir: &Path,
+    files: &[(&str, &[u8])],
+) -> std::result::Result<(), (PathBuf, std::io::Error)> {
+    let parent = match dir.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let at = |p: &Path| {
+        let p = p.to_path_buf();
+        move |e| (p, e)
+    };
+    std::fs::create_dir_all(parent).map_err(at(parent))?;
+    let tmp = tempfile::Builder::new()
+        .prefix(".lvrep-tmp-")
+        // 0777 before the umask, as `mkdir` makes it (not a temp dir's 0700).
+        .permissions(std::os::unix::fs::PermissionsExt::from_mode(0o777))
+        .tempdir_in(parent)
+        .map_err(at(parent))?;
+    for (name, bytes) in files {
+        write_atomic(&tmp.path().join(name), bytes)?;
+    }
+    let staged = tmp.keep();
+    std::fs::rename(&staged, dir).map_err(|e| {
+        let _ = std::fs::remove_dir_all(&staged);
+        (dir.to_path_buf(), e)
+    })
+}
+
 /// Writes `bytes` to `path` through a temporary file in the same directory
 /// (mode 0666 before the umask, fsynced, then renamed), so a reader sees
 /// the old file or the new one, never a mix. The error names the path that

@@ -19,7 +19,7 @@
 //! so a reader never takes a half-written model for a whole one.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 use serde::{Deserialize, Serialize};
@@ -138,22 +138,8 @@ impl LatentModel {
             write_atomic(&weights_path, &weights)?;
             return write_atomic(&dir.join(CONFIG_FILE), &json);
         }
-        let parent = match dir.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
-        std::fs::create_dir_all(&parent).map_err(|e| Error::io(&parent, e))?;
-        let tmp = tempfile::Builder::new()
-            .prefix(".model-")
-            .tempdir_in(&parent)
-            .map_err(|e| Error::io(&parent, e))?;
-        write_atomic(&tmp.path().join(WEIGHTS_FILE), &weights)?;
-        write_atomic(&tmp.path().join(CONFIG_FILE), &json)?;
-        let staged = tmp.keep();
-        std::fs::rename(&staged, dir).map_err(|source| {
-            let _ = std::fs::remove_dir_all(&staged);
-            Error::io(dir, source)
-        })
+        crate::io::create_dir_atomic(dir, &[(WEIGHTS_FILE, &weights), (CONFIG_FILE, &json)])
+            .map_err(|(p, e)| Error::io(&p, e))
     }
 
     /// Reads a model directory written by [`LatentModel::save`]. Errors

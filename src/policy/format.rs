@@ -357,31 +357,11 @@ pub fn save(dir: &Path, config: &PolicyConfig, tensors: &Tensors) -> Result<Stri
     })?;
     config_bytes.push(b'\n');
 
-    let io = |path: &Path| {
-        let path = path.to_path_buf();
-        move |source| Error::Io { path, source }
-    };
-    let parent = match dir.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    std::fs::create_dir_all(&parent).map_err(io(&parent))?;
-    let tmp = tempfile::Builder::new()
-        .prefix(".policy-")
-        .tempdir_in(&parent)
-        .map_err(io(&parent))?;
-    for (name, bytes) in [(CONFIG_FILE, &config_bytes), (WEIGHTS_FILE, &weights)] {
-        let p = tmp.path().join(name);
-        std::fs::write(&p, bytes).map_err(io(&p))?;
-    }
-    let staged = tmp.keep();
-    std::fs::rename(&staged, dir).map_err(|source| {
-        let _ = std::fs::remove_dir_all(&staged);
-        Error::Io {
-            path: dir.to_path_buf(),
-            source,
-        }
-    })?;
+    crate::io::create_dir_atomic(
+        dir,
+        &[(CONFIG_FILE, &config_bytes), (WEIGHTS_FILE, &weights)],
+    )
+    .map_err(|(path, source)| Error::Io { path, source })?;
     Ok(content_hash(&config_bytes, &weights))
 }
 
