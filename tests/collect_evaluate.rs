@@ -672,51 +672,17 @@ fn bad_input_is_exit_code_1_with_a_clear_message() {
         &["evaluate", "--env", "Hopper-v5", "--policy", "runs/none"],
     );
     assert!(e.contains("no such policy directory"), "{e}");
-    let e = run_bad(
-        d,
-        &[
-            "collect",
-            "--env",
-            "Hopper-v5",
-            "--policy",
-            "random",
-            "--noise",
-            "0.1",
-            "--out",
-            &out,
-        ],
-    );
-    assert!(e.contains("`random` is already uniform"), "{e}");
-    let e = run_bad(
-        d,
-        &[
-            "collect",
-            "--env",
-            "Hopper-v5",
-            "--policy",
-            "random",
-            "--encoding",
-            "ros",
-            "--out",
-            &out,
-        ],
-    );
-    assert!(e.contains("unknown encoding `ros`"), "{e}");
-    let e = run_bad(
-        d,
-        &[
-            "collect",
-            "--env",
-            "Hopper-v5",
-            "--policy",
-            "random",
-            "--episodes",
-            "0",
-            "--out",
-            &out,
-        ],
-    );
-    assert!(e.contains("at least 1"), "{e}");
+    for (extra, want) in [
+        (["--noise", "0.1"], "`random` is already uniform"),
+        (["--encoding", "ros"], "unknown encoding `ros`"),
+        (["--episodes", "0"], "at least 1"),
+    ] {
+        let mut args = vec!["collect", "--env", "Hopper-v5", "--policy", "random"];
+        args.extend(extra);
+        args.extend(["--out", out.as_str()]);
+        let e = run_bad(d, &args);
+        assert!(e.contains(want), "{e}");
+    }
     // Nothing was written by any of them.
     assert!(!d.join("x.mcap").exists());
     assert!(!d.join("evaluate.json").exists());
