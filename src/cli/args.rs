@@ -59,6 +59,8 @@ pub enum Command {
     Fit(FitArgs),
     /// Compute the pessimistic penalty b(s,a) = α φᵀΣ⁻¹φ of a fitted model over a dataset.
     Penalty(PenaltyArgs),
+    /// Train a policy: penalised SAC on the model's features (LV-Rep), or behaviour cloning.
+    Train(TrainArgs),
 }
 
 #[derive(Debug, Args)]
@@ -210,6 +212,31 @@ pub struct FitArgs {
     #[arg(short, long)]
     pub out: PathBuf,
     /// Refit even if the cache holds this model.
+    #[arg(long)]
+    pub force: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// The dataset (Parquet, as `lvrep ingest` writes it).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// The penalty directory (as `lvrep penalty` writes it, with its model); not read by `--algo bc`.
+    #[arg(long)]
+    pub penalty: Option<PathBuf>,
+    /// The model directory; optional, checked to be the one the penalty was computed with.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// The train config (TOML, the fields of the `train` table of a `train` stage); defaults if left out.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// `lvrep_sac` or `bc`; overrides the config's `algo`.
+    #[arg(long)]
+    pub algo: Option<String>,
+    /// The policy directory to write (config.json, actor.safetensors, best/, train.json, curve.csv, learning_curve.svg).
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Retrain even if the cache holds this policy.
     #[arg(long)]
     pub force: bool,
 }

@@ -10,7 +10,7 @@ use anyhow::{Context as _, Result};
 
 use super::args::{
     Cli, CollectArgs, Command, EvaluateArgs, FitArgs, Global, IngestArgs, InspectArgs, PenaltyArgs,
-    PenaltyCommand, PenaltyQueryArgs, RunArgs,
+    PenaltyCommand, PenaltyQueryArgs, RunArgs, TrainArgs,
 };
 use super::progress::Bars;
 
@@ -30,6 +30,7 @@ pub fn dispatch(cli: Cli) -> Result<()> {
         Command::Evaluate(a) => evaluate(&g, &bars, a),
         Command::Fit(a) => fit(&g, &bars, a),
         Command::Penalty(a) => penalty(&g, &bars, a),
+        Command::Train(a) => train(&g, &bars, a),
     }
 }
 
@@ -422,6 +423,114 @@ fn penalty(g: &Global, bars: &Bars, a: PenaltyArgs) -> Result<()> {
     );
     let note = if outcome.reused { " (cached)" } else { "" };
     println!("wrote {}{note}", out.display());
+    Ok(())
+}
+
+/// `lvrep train`: the `train` stage run through the cache on its own, then
+/// its outputs copied to `--out` (`config.json` last, so a reader never sees
+/// a policy config without its weights).
+fn train(g: &Global, bars: &Bars, a: TrainArgs) -> Result<()> {
+    use crate::policy::format::{CONFIG_FILE, WEIGHTS_FILE};
+    use crate::policy::train::{Algo, TrainConfig};
+    use crate::stages::fit::DataRef;
+    use crate::stages::train::{
+        BEST_DIR, CURVE_FILE, PLOT_FILE, PenaltyRef, REPORT_FILE, TrainStage, TrainStageConfig,
+    };
+    let mut train: TrainConfig = read_config(a.config.as_deref())?;
+    if let Some(algo) = &a.algo {
+        train.algo = match algo.as_str() {
+            "lvrep_sac" | "lvrep-sac" | "sac" => Algo::LvrepSac,
+            "bc" => Algo::Bc,
+            other => {
+                return Err(UsageError(format!(
+                    "--algo {other}: unknown algorithm (lvrep_sac or bc)"
+                ))
+                .into());
+            }
+        };
+    }
+    if !a.data.is_file() {
+        return Err(UsageError(format!("{}: no such dataset file", a.data.display())).into());
+    }
+    if train.algo == Algo::LvrepSac {
+        let Some(p) = &a.penalty else {
+            return Err(UsageError(
+                "--penalty is required for lvrep_sac (or pass --algo bc)".into(),
+            )
+            .into());
+        };
+        if !p.is_dir() {
+            return Err(UsageError(format!("{}: no such penalty directory", p.display())).into());
+        }
+        if let Some(m) = &a.model {
+            if !m.is_dir() {
+                return Err(UsageError(format!("{}: no such model directory", m.display())).into());
+            }
+            crate::stages::train::check_model(m, p)?;
+        }
+    }
+    let config = TrainStageConfig {
+        data: DataRef::Path(a.data.clone()),
+        penalty: a.penalty.clone().map(PenaltyRef::Path),
+        train,
+    };
+    let stage = TrainStage::new("train", &config)?;
+    let outcome = run_alone(g, bars, "train", &stage, a.force)?;
+    let best = outcome.dir.join(BEST_DIR);
+    if best.is_dir() {
+        let to = a.out.join(BEST_DIR);
+        std::fs::create_dir_all(&to).with_context(|| format!("creating {}", to.display()))?;
+        for f in [WEIGHTS_FILE, CONFIG_FILE] {
+            copy_atomic(&best.join(f), &to.join(f))?;
+        }
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    for f in [
+        PLOT_FILE,
+        CURVE_FILE,
+        REPORT_FILE,
+        WEIGHTS_FILE,
+        CONFIG_FILE,
+    ] {
+        let from = outcome.dir.join(f);
+        if from.exists() {
+            copy_atomic(&from, &a.out.join(f))?;
+        }
+    }
+    let r = &outcome.summary;
+    if g.json {
+        println!(
+            "{}",
+            serde_json::json!({"type": "train", "result": r, "data": a.data, "penalty": a.penalty,
+                "out": a.out, "reused": outcome.reused, "key": outcome.key})
+        );
+        return Ok(());
+    }
+    let score = |s: &serde_json::Value| {
+        let e = &s["eval"];
+        if e.is_null() {
+            return "not evaluated (the dataset names no environment)".to_string();
+        }
+        let mut t = format!(
+            "return {:.1}",
+            e["return_mean"].as_f64().unwrap_or(f64::NAN)
+        );
+        if let Some(sc) = e["normalized_score"].as_f64() {
+            t += &format!(", D4RL score {sc:.1}");
+        }
+        t
+    };
+    println!(
+        "{} steps ({:.0} updates/s); last: {}",
+        r["steps"],
+        r["updates_per_second"].as_f64().unwrap_or(0.0),
+        score(&r["last"])
+    );
+    if !r["best"].is_null() {
+        println!("best at step {}: {}", r["best"]["step"], score(&r["best"]));
+    }
+    let note = if outcome.reused { " (cached)" } else { "" };
+    println!("wrote {}{note}", a.out.display());
     Ok(())
 }
 

@@ -6,7 +6,7 @@
 //! with Gymnasium 1.4.0's model XML compiled into the binary. For the same
 //! state and the same float32 actions, [`Env::step`] returns the same
 //! observation, reward and `terminated` as `gymnasium.make(id)` wrapped in
-//! `ClipAction`, to the last bit (`tests/env_parity.rs` checks it against
+//! `ClipAction`, to the last bit (`tests/it/env_parity.rs` checks it against
 //! Gymnasium itself):
 //!
 //! - actions are float32, clipped to the actuator control range (Gymnasium's

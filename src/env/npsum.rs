@@ -9,7 +9,7 @@
 //! for more than a few values (Ant's contact cost sums 84).
 //!
 //! Mirrors `pairwise_sum_@TYPE@` in NumPy's `loops_utils.h.src`; checked
-//! against NumPy 2.4 in the unit tests' vectors and by `tests/env_parity.rs`.
+//! against NumPy 2.4 in the unit tests' vectors and by `tests/it/env_parity.rs`.
 
 /// Largest block summed without splitting (NumPy's `PW_BLOCKSIZE`).
 const BLOCK: usize = 128;

@@ -1,7 +1,7 @@
 //! Unit tests of the environment layer that need no Python: ids, shapes,
 //! reset-noise moments, clipping, truncation, bad input and the
 //! thread-count independence of rollouts. Parity with Gymnasium itself is in
-//! `tests/env_parity.rs`.
+//! `tests/it/env_parity.rs`.
 
 use rand::RngExt;
 

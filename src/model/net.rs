@@ -122,7 +122,12 @@ pub struct Named {
     pub data: Vec<f32>,
 }
 
-fn uniform_linear(rng: &mut impl Rng, d_in: usize, d_out: usize, device: &Device) -> Linear {
+pub(crate) fn uniform_linear(
+    rng: &mut impl Rng,
+    d_in: usize,
+    d_out: usize,
+    device: &Device,
+) -> Linear {
     let bound = 1.0 / (d_in.max(1) as f32).sqrt();
     let mut draw = || (2.0 * rng.random::<f32>() - 1.0) * bound;
     // burn keeps weights as [in, out]; draw in PyTorch's [out, in] order, so
@@ -133,7 +138,7 @@ fn uniform_linear(rng: &mut impl Rng, d_in: usize, d_out: usize, device: &Device
 }
 
 /// `x` as `[rows, cols]` row-major, transposed.
-fn transpose(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+pub(crate) fn transpose(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     let mut out = vec![0.0; x.len()];
     for r in 0..rows {
         for c in 0..cols {
@@ -144,7 +149,13 @@ fn transpose(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
 }
 
 /// A layer from burn-layout `[in, out]` weights.
-fn linear_from(w: &[f32], b: &[f32], d_in: usize, d_out: usize, device: &Device) -> Linear {
+pub(crate) fn linear_from(
+    w: &[f32],
+    b: &[f32],
+    d_in: usize,
+    d_out: usize,
+    device: &Device,
+) -> Linear {
     Linear {
         weight: Param::from_tensor(Tensor::from_data(
             TensorData::new(w.to_vec(), [d_in, d_out]),
@@ -159,14 +170,38 @@ fn linear_from(w: &[f32], b: &[f32], d_in: usize, d_out: usize, device: &Device)
 
 /// Widths of a stack from `d_in` through `hidden` to `d_out` (None: a
 /// trunk, which ends at the last hidden width).
-fn widths(d_in: usize, hidden: &[usize], d_out: Option<usize>) -> Vec<usize> {
+/// Puts a linear layer's tensors into `out` in PyTorch's layout:
+/// `{name}.weight` `[out, in]` and `{name}.bias` `[out]`.
+pub(crate) fn put_linear(out: &mut BTreeMap<String, Named>, name: &str, l: &Linear) -> Result<()> {
+    let [d_in, d_out] = l.weight.val().dims();
+    let w = read(l.weight.val())?;
+    out.insert(
+        format!("{name}.weight"),
+        Named {
+            shape: vec![d_out, d_in],
+            data: transpose(&w, d_in, d_out),
+        },
+    );
+    if let Some(b) = &l.bias {
+        out.insert(
+            format!("{name}.bias"),
+            Named {
+                shape: vec![d_out],
+                data: read(b.val())?,
+            },
+        );
+    }
+    Ok(())
+}
+
+pub(crate) fn widths(d_in: usize, hidden: &[usize], d_out: Option<usize>) -> Vec<usize> {
     let mut w = vec![d_in];
     w.extend_from_slice(hidden);
     w.extend(d_out);
     w
 }
 
-fn mlp(rng: &mut impl Rng, widths: &[usize], device: &Device) -> Mlp {
+pub(crate) fn mlp(rng: &mut impl Rng, widths: &[usize], device: &Device) -> Mlp {
     Mlp {
         layers: widths
             .windows(2)
@@ -210,27 +245,6 @@ impl Networks {
     /// PyTorch's `[out, in]` layout.
     pub fn named_tensors(&self) -> Result<BTreeMap<String, Named>> {
         let mut out = BTreeMap::new();
-        let put_linear = |out: &mut BTreeMap<String, Named>, name: &str, l: &Linear| {
-            let [d_in, d_out] = l.weight.val().dims();
-            let w = read(l.weight.val())?;
-            out.insert(
-                format!("{name}.weight"),
-                Named {
-                    shape: vec![d_out, d_in],
-                    data: transpose(&w, d_in, d_out),
-                },
-            );
-            if let Some(b) = &l.bias {
-                out.insert(
-                    format!("{name}.bias"),
-                    Named {
-                        shape: vec![d_out],
-                        data: read(b.val())?,
-                    },
-                );
-            }
-            Ok::<(), Error>(())
-        };
         for (name, m) in [
             ("prior", &self.prior),
             ("posterior", &self.posterior),

@@ -212,6 +212,14 @@ impl Factor {
         Ok(groups.concat())
     }
 
+    /// L⁻ᵀ (m × m), so that q = φᵀΣ⁻¹φ = ‖φᵀ L⁻ᵀ‖² for a row φᵀ: one GEMM
+    /// for a batch where the gradient must flow through q (`train`).
+    pub fn inverse_transpose(&self) -> Mat<f64> {
+        let mut x = Mat::<f64>::identity(self.dim(), self.dim());
+        solve_lower_triangular_in_place(self.l.as_ref(), x.as_mut(), Par::Seq);
+        x.transpose().to_owned()
+    }
+
     /// b for every row of a φ batch: `form.apply(alpha, q)`.
     pub fn penalty(&self, phi: MatRef<'_, f64>, alpha: f64, form: PenaltyForm) -> Result<Vec<f64>> {
         Ok(self
@@ -547,6 +555,27 @@ mod tests {
             }
         }
         assert!(d < 1e-12, "{d}");
+    }
+
+    /// ‖φᵀL⁻ᵀ‖² (the form `train` differentiates) against φᵀ(Σ⁻¹φ) by
+    /// elimination, to a relative 1e-9.
+    #[test]
+    fn inverse_transpose_gives_the_quadratic_form() {
+        let m = 12;
+        let (factor, sigma) = factor_of(&random_phi(80, m, 5), 0.5);
+        let w = factor.inverse_transpose();
+        let probe = random_phi(9, m, 6);
+        let y = probe.as_ref() * w.as_ref();
+        for r in 0..probe.nrows() {
+            let phi: Vec<f64> = (0..m).map(|j| probe[(r, j)]).collect();
+            let x = dense_solve(&sigma, &phi);
+            let want: f64 = phi.iter().zip(&x).map(|(a, b)| a * b).sum();
+            let got: f64 = (0..m).map(|j| y[(r, j)] * y[(r, j)]).sum();
+            assert!(
+                ((got - want) / want).abs() < 1e-9,
+                "row {r}: {got} vs {want}"
+            );
+        }
     }
 
     #[test]

@@ -7,6 +7,7 @@
 
 pub mod actor;
 pub mod format;
+pub mod train;
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -169,6 +170,16 @@ impl Policy {
             label,
             hash: Some(files.hash),
         })
+    }
+
+    /// An actor built in memory (by `train`, for its evaluations), named
+    /// `label`, with no content hash.
+    pub fn from_actor(actor: Actor, label: &str) -> Policy {
+        Policy {
+            kind: Kind::Actor(Box::new(actor)),
+            label: label.to_string(),
+            hash: None,
+        }
     }
 
     /// `random`, or the policy directory as given.

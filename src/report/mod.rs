@@ -121,6 +121,34 @@ fn evaluate_section(s: &Json) -> String {
     md
 }
 
+fn train_section(s: &Json) -> String {
+    let score = |p: &[&str]| {
+        let mut path = p.to_vec();
+        path.push("eval");
+        let e = path.iter().try_fold(s, |v, k| v.get(k));
+        match e.filter(|e| !e.is_null()) {
+            None => "-".to_string(),
+            Some(e) => {
+                let mut t = num(e, &["return_mean"]).map_or("-".into(), |x| format!("{x:.1}"));
+                if let Some(sc) = num(e, &["normalized_score"]) {
+                    t += &format!(" (score {sc:.1})");
+                }
+                t
+            }
+        }
+    };
+    format!(
+        "Algorithm `{}`, {} gradient steps, {:.0} updates/s.\n\n| policy | step | return (D4RL score) |\n|---|---|---|\n| last | {} | {} |\n| best evaluated | {} | {} |\n\n",
+        s.get("algo").and_then(Json::as_str).unwrap_or("-"),
+        s.get("steps").cloned().unwrap_or(Json::Null),
+        num(s, &["updates_per_second"]).unwrap_or(f64::NAN),
+        s.pointer("/last/step").cloned().unwrap_or(Json::Null),
+        score(&["last"]),
+        s.pointer("/best/step").cloned().unwrap_or(Json::Null),
+        score(&["best"]),
+    )
+}
+
 /// Copies a stage's plot into the report directory as `<stage>-<file>` and
 /// returns the Markdown that shows it; nothing when the stage made none.
 fn plot(dir: &Path, o: &StageOutcome, file: &str, alt: &str) -> Result<String, Error> {
@@ -174,6 +202,24 @@ pub fn write_pipeline_report(
         );
     }
     md += "\n";
+    let evals: Vec<&StageOutcome> = outcomes.iter().filter(|o| o.kind == "evaluate").collect();
+    if !evals.is_empty() {
+        md += "## Scores\n\n| evaluation | env | policy | return mean ± std | D4RL score |\n|---|---|---|---|---|\n";
+        for o in evals {
+            let s = &o.summary;
+            let f = |p: &[&str]| num(s, p).map_or("-".into(), |x| format!("{x:.1}"));
+            md += &format!(
+                "| {} | {} | {} | {} ± {} | {} |\n",
+                o.name,
+                s.get("env").and_then(Json::as_str).unwrap_or("-"),
+                s.get("policy").and_then(Json::as_str).unwrap_or("-"),
+                f(&["return", "mean"]),
+                f(&["return", "std"]),
+                f(&["normalized_score", "mean"]),
+            );
+        }
+        md += "\n";
+    }
     for o in outcomes {
         md += &format!("## {} ({})\n\n", o.name, o.kind);
         md += &match o.kind.as_str() {
@@ -183,6 +229,9 @@ pub fn write_pipeline_report(
             }
             "penalty" => {
                 json_section(&o.summary) + &plot(dir, o, "b_histogram.svg", "histogram of b(s,a)")?
+            }
+            "train" => {
+                train_section(&o.summary) + &plot(dir, o, "learning_curve.svg", "learning curve")?
             }
             _ => json_section(&o.summary),
         };

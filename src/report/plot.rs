@@ -84,6 +84,84 @@ pub fn histogram_svg(
     Ok(svg)
 }
 
+/// Lines through `(x, y)` points, one per named series (non-finite points
+/// are left out), as an SVG document: a learning curve.
+pub fn lines_svg(
+    series: &[(&str, Vec<(f64, f64)>)],
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+) -> Result<String, String> {
+    let pts: Vec<(f64, f64)> = series
+        .iter()
+        .flat_map(|(_, p)| p.iter().copied())
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .collect();
+    if pts.is_empty() {
+        return Err("no finite point to plot".into());
+    }
+    let range = |v: &mut dyn Iterator<Item = f64>| {
+        let (lo, hi) = v.fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), x| {
+            (l.min(x), h.max(x))
+        });
+        let pad = ((hi - lo) * 0.05)
+            .max(f64::EPSILON * lo.abs().max(1.0))
+            .max(1e-9);
+        (lo - pad)..(hi + pad)
+    };
+    let xr = range(&mut pts.iter().map(|p| p.0));
+    let yr = range(&mut pts.iter().map(|p| p.1));
+    let colours = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK];
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (640, 400)).into_drawing_area();
+        let e = |e: DrawingAreaErrorKind<_>| format!("drawing the curve: {e}");
+        root.fill(&WHITE).map_err(e)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d(xr, yr)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .draw()
+            .map_err(e)?;
+        for (k, (name, p)) in series.iter().enumerate() {
+            let c = colours[k % colours.len()];
+            let p: Vec<(f64, f64)> = p
+                .iter()
+                .copied()
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .collect();
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    p.clone(),
+                    c.stroke_width(2),
+                )))
+                .map_err(e)?
+                .label(*name)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2))
+                });
+            chart
+                .draw_series(p.into_iter().map(|xy| Circle::new(xy, 3, c.filled())))
+                .map_err(e)?;
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(e)?;
+        root.present().map_err(e)?;
+    }
+    Ok(svg)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -112,5 +190,17 @@ mod tests {
         assert!(a.contains("returns") && a.contains("episodes"));
         assert!(a.matches("<rect").count() >= 5);
         assert!(histogram_svg(&[], None, "t", "x").is_err());
+    }
+
+    #[test]
+    fn the_curve_svg_is_deterministic_and_names_its_series() {
+        let s = [
+            ("return", vec![(0.0, 1.0), (10.0, 3.0), (20.0, f64::NAN)]),
+            ("score", vec![(0.0, 2.0), (20.0, 5.0)]),
+        ];
+        let a = lines_svg(&s, "learning curve", "step", "value").unwrap();
+        assert_eq!(a, lines_svg(&s, "learning curve", "step", "value").unwrap());
+        assert!(a.contains("return") && a.contains("score") && a.contains("learning curve"));
+        assert!(lines_svg(&[("x", vec![(f64::NAN, 1.0)])], "t", "x", "y").is_err());
     }
 }

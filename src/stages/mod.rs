@@ -24,6 +24,8 @@ pub enum Error {
     Policy(#[from] crate::policy::Error),
     #[error(transparent)]
     Sim(#[from] crate::sim::Error),
+    #[error(transparent)]
+    Train(#[from] crate::policy::train::Error),
     /// The stage's config is wrong (unknown key, bad value).
     #[error("stage `{stage}`: {msg}")]
     Config { stage: String, msg: String },
@@ -41,6 +43,7 @@ impl Error {
             Error::Penalty(e) => e.is_bad_input(),
             Error::Policy(e) => e.is_bad_input(),
             Error::Sim(e) => e.is_bad_input(),
+            Error::Train(e) => e.is_bad_input(),
             Error::Config { .. } | Error::Missing { .. } => true,
         }
     }
@@ -81,6 +84,7 @@ pub mod evaluate;
 pub mod fit;
 pub mod ingest;
 pub mod penalty;
+pub mod train;
 
 /// Builds a stage of the given kind from its pipeline table: the factory
 /// `lvrep run` hands to the pipeline runner.
@@ -99,9 +103,10 @@ pub fn build(
         )?)),
         "fit" => Ok(Box::new(fit::FitStage::from_toml(name, table)?)),
         "penalty" => Ok(Box::new(penalty::PenaltyStage::from_toml(name, table)?)),
+        "train" => Ok(Box::new(train::TrainStage::from_toml(name, table)?)),
         other => Err(Error::Config {
             stage: name.to_string(),
-            msg: format!("unknown stage kind `{other}` (ingest, fit, penalty, evaluate)"),
+            msg: format!("unknown stage kind `{other}` (ingest, fit, penalty, train, evaluate)"),
         }),
     }
 }

@@ -245,15 +245,9 @@ pub fn write_values(path: &Path, episode: &[u32], step: &[u32], b: Vec<f64>) -> 
     crate::io::parquet::write::<Error>(path, schema, &[], [Ok(batch)])
 }
 
-/// b(s,a) at every (obs, action) row of the dataset `data`, from the
-/// penalty directory `dir` (a `penalty` stage's output, with its model);
-/// writes (episode, step, b) to `out` and returns b's distribution.
-pub fn query(
-    dir: &Path,
-    data: &Path,
-    out: &Path,
-    progress: &dyn crate::progress::Progress,
-) -> Result<Distribution, Error> {
+/// The penalty and its model from a penalty directory (a `penalty`
+/// stage's output).
+pub fn load_dir(dir: &Path) -> Result<(crate::penalty::Penalty, LatentModel), Error> {
     let report_path = dir.join(REPORT_FILE);
     let bad = |msg: String| Error::Io(crate::io::Error::invalid(&report_path, msg));
     let text = std::fs::read_to_string(&report_path)
@@ -263,7 +257,19 @@ pub fn query(
     let meta: PenaltyMeta = serde_json::from_value(report["penalty"].clone())
         .map_err(|e| bad(format!("field `penalty`: {e}")))?;
     let penalty = crate::penalty::Penalty::load(&dir.join(FACTOR_FILE), &meta)?;
-    let model = LatentModel::load(dir)?;
+    Ok((penalty, LatentModel::load(dir)?))
+}
+
+/// b(s,a) at every (obs, action) row of the dataset `data`, from the
+/// penalty directory `dir` (a `penalty` stage's output, with its model);
+/// writes (episode, step, b) to `out` and returns b's distribution.
+pub fn query(
+    dir: &Path,
+    data: &Path,
+    out: &Path,
+    progress: &dyn crate::progress::Progress,
+) -> Result<Distribution, Error> {
+    let (penalty, model) = load_dir(dir)?;
     let (_, t) = crate::dataset::parquet::load(data)?;
     model.check_dims(&data.display().to_string(), t.obs_dim, t.act_dim)?;
     let b = crate::penalty::dataset::query(&model, &penalty, &t.obs, &t.action, progress)?;

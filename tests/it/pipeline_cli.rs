@@ -2,7 +2,7 @@
 //! writes its report, and a second run reuses every stage; `--explain` says
 //! why a stage is dirty; bad pipeline files are exit code 1.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

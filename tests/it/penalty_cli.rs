@@ -4,31 +4,16 @@
 //! ingest → fit → penalty as a pipeline that a second run reuses whole, and
 //! bad input (exit code 1, a message naming the problem).
 
-mod common;
+use crate::common;
 
 use std::path::Path;
-use std::process::Output;
 
 use common::*;
 
 const FIT: &str = "hidden = [32, 32]\nlatent_dim = 4\nepochs = 8\nbatch_size = 64\nlr = 3e-3\neval_samples = 1\nseed = 3\n";
 
-fn ok(out: &Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "lvrep failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let stdout = String::from_utf8(out.stdout.clone()).unwrap();
-    serde_json::from_str(stdout.lines().last().expect("a JSON line")).unwrap()
-}
-
-fn lvrep_json(dir: &Path, args: &[&str]) -> serde_json::Value {
-    ok(&lvrep(dir).arg("--json").args(args).output().unwrap())
-}
-
 fn collect_ingest_fit(dir: &Path, env: &str, name: &str) {
-    lvrep_json(
+    run_ok(
         dir,
         &[
             "collect",
@@ -44,7 +29,7 @@ fn collect_ingest_fit(dir: &Path, env: &str, name: &str) {
             &format!("{name}.mcap"),
         ],
     );
-    lvrep_json(
+    run_ok(
         dir,
         &[
             "ingest",
@@ -54,7 +39,7 @@ fn collect_ingest_fit(dir: &Path, env: &str, name: &str) {
         ],
     );
     std::fs::write(dir.join("fit.toml"), FIT).unwrap();
-    lvrep_json(
+    run_ok(
         dir,
         &[
             "fit",
@@ -82,7 +67,7 @@ fn penalty_of_a_collected_dataset_is_cached_and_readable() {
         "--out",
         "runs/penalty",
     ];
-    let first = lvrep_json(dir, &args);
+    let first = run_ok(dir, &args);
     assert_eq!(first["reused"], false);
     let out = dir.join("runs/penalty");
     for f in [
@@ -121,12 +106,12 @@ fn penalty_of_a_collected_dataset_is_cached_and_readable() {
         String::from_utf8_lossy(&check.stderr)
     );
 
-    let second = lvrep_json(dir, &args);
+    let second = run_ok(dir, &args);
     assert_eq!(second["reused"], true);
     assert_eq!(second["key"], first["key"]);
 
     // `penalty query` on the same rows gives the same b, bit for bit.
-    let q = lvrep_json(
+    let q = run_ok(
         dir,
         &[
             "penalty",
@@ -168,7 +153,7 @@ fn penalty_of_a_collected_dataset_is_cached_and_readable() {
 fn penalty_runs_in_a_pipeline_and_is_reused() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
-    lvrep_json(
+    run_ok(
         dir,
         &[
             "collect",
@@ -217,7 +202,7 @@ fn bad_input_is_exit_code_1() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     collect_ingest_fit(dir, "Hopper-v5", "hopper");
-    lvrep_json(
+    run_ok(
         dir,
         &[
             "collect",
@@ -231,7 +216,7 @@ fn bad_input_is_exit_code_1() {
             "hc.mcap",
         ],
     );
-    lvrep_json(dir, &["ingest", "hc.mcap", "--out", "hc.parquet"]);
+    run_ok(dir, &["ingest", "hc.mcap", "--out", "hc.parquet"]);
     std::fs::write(dir.join("bad.toml"), "lamda = 2.0\n").unwrap();
     let cases: [(&[&str], &str); 4] = [
         // A model whose dims do not match the data.
@@ -276,7 +261,7 @@ fn bad_input_is_exit_code_1() {
     assert!(!dir.join("runs/p").exists());
 
     // A query on data whose dims differ from the penalty's model.
-    lvrep_json(
+    run_ok(
         dir,
         &[
             "penalty",
@@ -336,7 +321,7 @@ fn random_actions_get_a_larger_penalty_than_the_logged_ones() {
         "{}",
         String::from_utf8_lossy(&made.stderr)
     );
-    lvrep_json(
+    run_ok(
         dir,
         &[
             "collect",
@@ -352,9 +337,9 @@ fn random_actions_get_a_larger_penalty_than_the_logged_ones() {
             "pol.mcap",
         ],
     );
-    lvrep_json(dir, &["ingest", "pol.mcap", "--out", "pol.parquet"]);
+    run_ok(dir, &["ingest", "pol.mcap", "--out", "pol.parquet"]);
     std::fs::write(dir.join("fit.toml"), FIT).unwrap();
-    lvrep_json(
+    run_ok(
         dir,
         &[
             "fit",
@@ -366,7 +351,7 @@ fn random_actions_get_a_larger_penalty_than_the_logged_ones() {
             "model",
         ],
     );
-    let logged = lvrep_json(
+    let logged = run_ok(
         dir,
         &[
             "penalty",
@@ -387,7 +372,7 @@ fn random_actions_get_a_larger_penalty_than_the_logged_ones() {
         *a = 2.0 * x - 1.0;
     }
     lvrep::dataset::parquet::write(&dir.join("rand.parquet"), &meta, &t).unwrap();
-    let random = lvrep_json(
+    let random = run_ok(
         dir,
         &[
             "penalty",

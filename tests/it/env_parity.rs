@@ -11,7 +11,7 @@
 //! `tests/python/gym_reference.py` replays the segments through
 //! `ClipAction(gymnasium.make(id))`.
 
-mod common;
+use crate::common;
 
 use std::io::Write;
 use std::process::{Command, Stdio};

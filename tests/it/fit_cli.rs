@@ -2,7 +2,7 @@
 //! loads, the second run served from the cache, the fit stage in a
 //! pipeline, and bad input (exit code 1, a message naming the problem).
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 
@@ -53,16 +53,6 @@ fn write_dataset(path: &Path) {
 const CONFIG: &str =
     "hidden = [8]\nlatent_dim = 2\nepochs = 2\nbatch_size = 32\neval_samples = 1\n";
 
-fn json_of(out: &std::process::Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "lvrep fit failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let stdout = String::from_utf8(out.stdout.clone()).unwrap();
-    serde_json::from_str(stdout.lines().last().expect("a JSON line")).unwrap()
-}
-
 #[test]
 fn fit_writes_a_loadable_model_and_is_cached() {
     let tmp = tempfile::tempdir().unwrap();
@@ -79,7 +69,7 @@ fn fit_writes_a_loadable_model_and_is_cached() {
         "--out",
         "runs/model",
     ];
-    let first = json_of(&lvrep(dir).args(args).output().unwrap());
+    let first = json_line(&lvrep(dir).args(args).output().unwrap());
     assert_eq!(first["type"], "fit");
     assert_eq!(first["reused"], false);
     assert_eq!(first["result"]["epochs"], 2);
@@ -89,7 +79,7 @@ fn fit_writes_a_loadable_model_and_is_cached() {
     let report = read_json(&dir.join("runs/model/fit.json"));
     assert_eq!(report["epochs"].as_array().unwrap().len(), 2);
 
-    let second = json_of(&lvrep(dir).args(args).output().unwrap());
+    let second = json_line(&lvrep(dir).args(args).output().unwrap());
     assert_eq!(second["reused"], true);
     assert_eq!(second["key"], first["key"]);
 

@@ -2,7 +2,7 @@
 //! Python writers (`datasets/fixtures/`), read back by us and by pyarrow and
 //! polars, plus every kind of bad input.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

@@ -1,7 +1,6 @@
 //! Helpers shared by the integration tests: the real binary in a temp dir,
 //! fixture paths, the Python peers, and exact comparison with the fixtures'
 //! `.expected.json` files.
-#![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -43,6 +42,30 @@ pub fn python() -> PathBuf {
         p.display()
     );
     p
+}
+
+/// The last stdout line of a successful run, as JSON (the `--json` result).
+pub fn json_line(out: &std::process::Output) -> Value {
+    assert!(
+        out.status.success(),
+        "lvrep failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8(out.stdout.clone()).unwrap();
+    serde_json::from_str(stdout.lines().last().expect("a JSON line")).unwrap()
+}
+
+/// `lvrep --json ARGS` in `dir`, which must succeed; its result line.
+pub fn run_ok(dir: &Path, args: &[&str]) -> Value {
+    json_line(&lvrep(dir).arg("--json").args(args).output().unwrap())
+}
+
+/// `lvrep ARGS` in `dir`, which must exit with code 1; its stderr.
+pub fn run_bad(dir: &Path, args: &[&str]) -> String {
+    let res = lvrep(dir).args(args).output().unwrap();
+    let stderr = String::from_utf8_lossy(&res.stderr).to_string();
+    assert_eq!(res.status.code(), Some(1), "lvrep {args:?}: {stderr}");
+    stderr
 }
 
 pub fn read_json(path: &Path) -> Value {

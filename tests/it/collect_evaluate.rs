@@ -6,7 +6,7 @@
 //! a pipeline, and bad input (exit code 1, a message that says what is
 //! wrong).
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 
@@ -32,25 +32,6 @@ fn make_policy(dir: &Path, name: &str, args: &[&str]) -> (PathBuf, String) {
     );
     let hash = String::from_utf8(res.stdout).unwrap().trim().to_string();
     (out, hash)
-}
-
-fn run_ok(dir: &Path, args: &[&str]) -> serde_json::Value {
-    let res = lvrep(dir).arg("--json").args(args).output().unwrap();
-    assert!(
-        res.status.success(),
-        "lvrep {args:?} failed: {}",
-        String::from_utf8_lossy(&res.stderr)
-    );
-    let stdout = String::from_utf8(res.stdout).unwrap();
-    serde_json::from_str(stdout.lines().last().expect("a JSON line")).unwrap()
-}
-
-/// Runs lvrep expecting exit code 1; returns stderr.
-fn run_bad(dir: &Path, args: &[&str]) -> String {
-    let res = lvrep(dir).args(args).output().unwrap();
-    let stderr = String::from_utf8_lossy(&res.stderr).to_string();
-    assert_eq!(res.status.code(), Some(1), "lvrep {args:?}: {stderr}");
-    stderr
 }
 
 /// One step as the environment produced it.

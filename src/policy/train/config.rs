@@ -1,0 +1,182 @@
+//! [`TrainConfig`]: every number of `train`, with its default written once,
+//! in [`TrainConfig::default`] (the paper's hyperparameter table where it
+//! has one). Read from TOML (unknown keys are an error) and written into
+//! `train.json` beside the policy.
+
+use serde::{Deserialize, Serialize};
+
+use super::{Error, Result};
+
+/// What is trained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Algo {
+    /// Soft actor-critic with the critic on φ and the penalty b (DESIGN.md 2.4).
+    #[default]
+    LvrepSac,
+    /// Behaviour cloning: the actor's deterministic action regressed on the
+    /// logged one (mean squared error in `[-1, 1]` units); no model, no
+    /// penalty. The sanity baseline.
+    Bc,
+}
+
+/// How the pessimism reaches the policy's actions (DESIGN.md 2.4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Pessimism {
+    /// Targets y = r − β b(s,a) + γ(1−d)(min Q̄(s',a') − β b(s',a') − α log π(a'|s')),
+    /// and the actor maximises Q(s,a) − β b(s,a) − α log π.
+    #[default]
+    PenalisedBootstrap,
+    /// Short rollouts of π in the learned model T̂ from dataset states with
+    /// reward r̂ − β b, mixed with real transitions (Algorithm 2).
+    ModelRollouts,
+}
+
+/// `train`'s config. Missing fields take the defaults of
+/// [`TrainConfig::default`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// `lvrep_sac` (default) or `bc`.
+    pub algo: Algo,
+    /// `penalised_bootstrap` (default) or `model_rollouts`.
+    pub pessimism: Pessimism,
+    /// Gradient steps. Default 100000.
+    pub steps: u64,
+    /// Transitions per step. Default 256 (the paper's).
+    pub batch_size: usize,
+    /// Actor hidden widths. Default `[256, 256]` (the paper's).
+    pub actor_hidden: Vec<usize>,
+    /// Hidden widths of the critic's MLP on φ. Default `[256, 256]` (the
+    /// paper's critic (256, 256, 1)).
+    pub critic_hidden: Vec<usize>,
+    /// Adam learning rate of the actor. Default 3e-4.
+    pub actor_lr: f64,
+    /// Adam learning rate of the critics. Default 3e-4.
+    pub critic_lr: f64,
+    /// Adam learning rate of log α. Default 3e-4.
+    pub alpha_lr: f64,
+    /// Discount γ. Default 0.99.
+    pub gamma: f64,
+    /// Target critic Polyak rate τ. Default 0.005.
+    pub tau: f64,
+    /// Initial entropy temperature α. Default 1.0.
+    pub init_temperature: f64,
+    /// Target entropy; default (absent) −act_dim.
+    pub target_entropy: Option<f64>,
+    /// β, the weight of b in targets, actor loss and model rewards.
+    /// Default 1.0 (b already carries the penalty's α).
+    pub penalty_weight: f64,
+    /// `model_rollouts`: steps of each rollout. Default 5.
+    pub rollout_horizon: usize,
+    /// `model_rollouts`: dataset states each rollout round starts from.
+    /// Default 1000.
+    pub rollout_batch: usize,
+    /// `model_rollouts`: gradient steps between rollout rounds. Default 250.
+    pub rollout_every: u64,
+    /// `model_rollouts`: model transitions kept (the oldest go first).
+    /// Default 100000.
+    pub model_buffer: usize,
+    /// `model_rollouts`: the fraction of each batch from the dataset.
+    /// Default 0.5.
+    pub real_ratio: f64,
+    /// Gradient steps between evaluations in MuJoCo (when the dataset
+    /// names an environment); 0 evaluates only at the end. Default 5000
+    /// (the paper's).
+    pub eval_every: u64,
+    /// Episodes per evaluation. Default 10 (the paper's).
+    pub eval_episodes: u64,
+    /// Gradient steps between learning-curve rows of the losses. Default 1000.
+    pub log_every: u64,
+    /// The run's seed (weights, batches, noise, evaluation episodes). Default 0.
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            algo: Algo::LvrepSac,
+            pessimism: Pessimism::PenalisedBootstrap,
+            steps: 100_000,
+            batch_size: 256,
+            actor_hidden: vec![256, 256],
+            critic_hidden: vec![256, 256],
+            actor_lr: 3e-4,
+            critic_lr: 3e-4,
+            alpha_lr: 3e-4,
+            gamma: 0.99,
+            tau: 0.005,
+            init_temperature: 1.0,
+            target_entropy: None,
+            penalty_weight: 1.0,
+            rollout_horizon: 5,
+            rollout_batch: 1000,
+            rollout_every: 250,
+            model_buffer: 100_000,
+            real_ratio: 0.5,
+            eval_every: 5000,
+            eval_episodes: 10,
+            log_every: 1000,
+            seed: 0,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Checks every field; the error names the one that is wrong.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |msg: String| Err(Error::Config(msg));
+        if self.steps == 0 || self.batch_size == 0 || self.log_every == 0 {
+            return bad("`steps`, `batch_size` and `log_every` must be at least 1".into());
+        }
+        if self.actor_hidden.contains(&0) || self.critic_hidden.contains(&0) {
+            return bad("hidden widths must be at least 1".into());
+        }
+        for (name, v) in [
+            ("actor_lr", self.actor_lr),
+            ("critic_lr", self.critic_lr),
+            ("alpha_lr", self.alpha_lr),
+            ("init_temperature", self.init_temperature),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!("`{name}` must be a positive number (got {v})"));
+            }
+        }
+        for (name, v) in [
+            ("gamma", self.gamma),
+            ("tau", self.tau),
+            ("real_ratio", self.real_ratio),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(format!("`{name}` must be in [0, 1] (got {v})"));
+            }
+        }
+        if !(self.penalty_weight.is_finite() && self.penalty_weight >= 0.0) {
+            return bad(format!(
+                "`penalty_weight` must be ≥ 0 (got {})",
+                self.penalty_weight
+            ));
+        }
+        if let Some(t) = self.target_entropy
+            && !t.is_finite()
+        {
+            return bad(format!("`target_entropy` must be finite (got {t})"));
+        }
+        if self.pessimism == Pessimism::ModelRollouts
+            && (self.rollout_horizon == 0
+                || self.rollout_batch == 0
+                || self.rollout_every == 0
+                || self.model_buffer == 0)
+        {
+            return bad(
+                "`rollout_horizon`, `rollout_batch`, `rollout_every` and `model_buffer` must be at least 1"
+                    .into(),
+            );
+        }
+        if self.eval_episodes == 0 {
+            return bad("`eval_episodes` must be at least 1".into());
+        }
+        Ok(())
+    }
+}

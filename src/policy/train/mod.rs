@@ -1,0 +1,810 @@
+//! `train`: the penalised policy of LV-Rep (DESIGN.md 2.4, Algorithm 2):
+//! soft actor-critic whose twin critics read φ(s,a) of the fitted latent
+//! model ([`features`], [`nets`]), with the penalty b reaching the policy's
+//! actions by a penalised bootstrap or by model rollouts
+//! ([`config::Pessimism`]); or behaviour cloning as the baseline
+//! ([`config::Algo::Bc`]). Periodic evaluation in MuJoCo, when the dataset
+//! names an environment, gives the learning curve; the result is the
+//! policy directory format ([`crate::policy::format`]).
+//!
+//! Everything random comes from streams of `ChaCha8Rng::seed_from_u64(seed)`
+//! (weights, batches, policy noise, feature noise, rollouts), so the same
+//! seed and thread count give the same policy bits.
+//!
+//! The latent model is not trained further here
+//! (`feature_updates_per_step` of the paper is 0): φ is the fitted model's.
+
+pub mod config;
+pub mod features;
+pub mod nets;
+
+#[cfg(test)]
+mod tests;
+
+use std::time::Instant;
+
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::Serialize;
+
+pub use config::{Algo, Pessimism, TrainConfig};
+use features::FeatureMap;
+use nets::{ActorNet, Critics, LogAlpha};
+
+use crate::dataset::{DatasetMeta, Transitions};
+use crate::env::EnvId;
+use crate::model::LatentModel;
+use crate::model::elbo::matrix;
+use crate::model::normalise::Normaliser;
+use crate::penalty::Penalty;
+use crate::policy::format::{Activation, PolicyConfig, Tensors};
+use crate::policy::{Actor, Policy};
+use crate::progress::{NoProgress, Progress, interrupted};
+use crate::sim::evaluate::{EvaluateSpec, evaluate};
+
+/// Errors of training.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A config field out of range; the message names it.
+    #[error("train config: {0}")]
+    Config(String),
+    /// Inputs that do not fit together (model, penalty, dataset, env).
+    #[error("{0}")]
+    Inputs(String),
+    #[error(transparent)]
+    Model(#[from] crate::model::Error),
+    #[error(transparent)]
+    Sim(#[from] crate::sim::Error),
+    /// A loss became NaN or infinite.
+    #[error("training diverged at step {step}: the {what} is {value} (try lower learning rates)")]
+    Diverged {
+        step: u64,
+        what: &'static str,
+        value: f64,
+    },
+    #[error("interrupted")]
+    Interrupted,
+}
+
+impl Error {
+    pub fn is_bad_input(&self) -> bool {
+        match self {
+            Error::Config(_) | Error::Inputs(_) | Error::Diverged { .. } => true,
+            Error::Model(e) => e.is_bad_input(),
+            Error::Sim(e) => e.is_bad_input(),
+            Error::Interrupted => false,
+        }
+    }
+}
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// What `train` reads.
+pub struct Inputs<'a> {
+    pub data: &'a Transitions,
+    pub meta: &'a DatasetMeta,
+    /// The latent model and its penalty; required by `lvrep_sac`, unused
+    /// by `bc`.
+    pub lvrep: Option<(&'a LatentModel, &'a Penalty)>,
+}
+
+/// The score of one evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EvalPoint {
+    pub return_mean: f64,
+    pub return_std: f64,
+    /// D4RL normalised score of the mean return, if the env has references.
+    pub normalized_score: Option<f64>,
+}
+
+/// One row of the learning curve: the losses' means since the last row,
+/// and the evaluation when one ran at this step.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CurveRow {
+    pub step: u64,
+    pub seconds: f64,
+    /// Mean over both critics of the TD loss (SAC) or the BC loss.
+    pub loss: f64,
+    /// SAC only: the actor loss, α, mean Q of the batch, mean b at the
+    /// logged and at the policy's actions.
+    pub actor_loss: Option<f64>,
+    pub alpha: Option<f64>,
+    pub q_mean: Option<f64>,
+    pub b_data: Option<f64>,
+    pub b_policy: Option<f64>,
+    pub eval: Option<EvalPoint>,
+}
+
+/// A trained actor as a policy directory's contents.
+#[derive(Debug, Clone)]
+pub struct Snapshot {
+    pub step: u64,
+    pub config: PolicyConfig,
+    pub tensors: Tensors,
+    pub eval: Option<EvalPoint>,
+}
+
+/// What `train` returns.
+#[derive(Debug, Clone)]
+pub struct TrainOutput {
+    /// The policy after the last step.
+    pub last: Snapshot,
+    /// The best-scoring evaluated policy (when evaluations ran).
+    pub best: Option<Snapshot>,
+    pub curve: Vec<CurveRow>,
+    pub updates_per_second: f64,
+}
+
+/// Streams of the run's generator.
+mod stream {
+    pub const INIT: u64 = 1;
+    pub const BATCH: u64 = 2;
+    pub const NOISE: u64 = 3;
+    pub const ROLLOUT: u64 = 4;
+    pub const CRITIC_INIT: u64 = 5;
+}
+
+fn rng(seed: u64, stream: u64) -> ChaCha8Rng {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    r.set_stream(stream);
+    r
+}
+
+fn normals(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+    (0..n).map(|_| StandardNormal.sample(rng)).collect()
+}
+
+/// The action box and observation statistics the policy is made with.
+struct Frame {
+    obs_mean: Tensor<2>,
+    obs_std: Tensor<2>,
+    /// (high − low)/2 and (high + low)/2, `[1, act_dim]`.
+    half: Tensor<2>,
+    mid: Tensor<2>,
+    config: PolicyConfig,
+}
+
+impl Frame {
+    fn new(
+        inputs: &Inputs<'_>,
+        env: Option<EnvId>,
+        hidden: &[usize],
+        device: &Device,
+    ) -> Result<Frame> {
+        let data = inputs.data;
+        let ad = data.act_dim;
+        let (low, high) = match env {
+            Some(id) => {
+                let spec = crate::sim::env_spec(id)?;
+                if (spec.obs_dim, spec.act_dim) != (data.obs_dim, ad) {
+                    return Err(Error::Inputs(format!(
+                        "the dataset has obs_dim {} and act_dim {}, but {id} has {} and {}",
+                        data.obs_dim, ad, spec.obs_dim, spec.act_dim
+                    )));
+                }
+                (spec.action_low, spec.action_high)
+            }
+            None => {
+                let mut lo = vec![f32::INFINITY; ad];
+                let mut hi = vec![f32::NEG_INFINITY; ad];
+                for a in data.action.chunks_exact(ad.max(1)) {
+                    for d in 0..ad {
+                        lo[d] = lo[d].min(a[d]);
+                        hi[d] = hi[d].max(a[d]);
+                    }
+                }
+                for d in 0..ad {
+                    if !(hi[d] > lo[d]) {
+                        (lo[d], hi[d]) = (lo[d] - 1.0, lo[d] + 1.0);
+                    }
+                }
+                (lo, hi)
+            }
+        };
+        let all: Vec<usize> = (0..data.len()).collect();
+        let stats = Normaliser::from_rows(data, &all);
+        let mut config =
+            PolicyConfig::new(data.obs_dim, hidden.to_vec(), Activation::Relu, low, high);
+        config.env = env.map(|e| e.to_string());
+        config.obs_mean = stats.obs_mean;
+        config.obs_std = stats.obs_std;
+        let row = |v: Vec<f32>| {
+            let n = v.len();
+            matrix(v, 1, n, device)
+        };
+        let half = config
+            .action_low
+            .iter()
+            .zip(&config.action_high)
+            .map(|(l, h)| (h - l) / 2.0)
+            .collect();
+        let mid = config
+            .action_low
+            .iter()
+            .zip(&config.action_high)
+            .map(|(l, h)| (h + l) / 2.0)
+            .collect();
+        Ok(Frame {
+            obs_mean: row(config.obs_mean.clone()),
+            obs_std: row(config.obs_std.clone()),
+            half: row(half),
+            mid: row(mid),
+            config,
+        })
+    }
+
+    fn norm(&self, obs: Tensor<2>) -> Tensor<2> {
+        (obs - self.obs_mean.clone()) / self.obs_std.clone()
+    }
+
+    /// `[-1, 1]` units to the raw action box.
+    fn raw(&self, u: Tensor<2>) -> Tensor<2> {
+        u * self.half.clone() + self.mid.clone()
+    }
+
+    /// Raw actions to `[-1, 1]` units (clipped).
+    fn unit(&self, a: Tensor<2>) -> Tensor<2> {
+        ((a - self.mid.clone()) / self.half.clone()).clamp(-1.0, 1.0)
+    }
+}
+
+/// A batch of transitions as tensors, raw units; `not_done` = 1 − terminated.
+struct Batch {
+    obs: Tensor<2>,
+    act: Tensor<2>,
+    reward: Tensor<2>,
+    next_obs: Tensor<2>,
+    not_done: Tensor<2>,
+}
+
+/// Transitions in flat row-major arrays: the dataset's, or the model's
+/// rollouts (a ring buffer).
+#[derive(Default)]
+struct Table {
+    obs_dim: usize,
+    act_dim: usize,
+    obs: Vec<f32>,
+    act: Vec<f32>,
+    reward: Vec<f32>,
+    next_obs: Vec<f32>,
+    not_done: Vec<f32>,
+    /// Ring capacity (0: unbounded) and the next slot to overwrite.
+    cap: usize,
+    head: usize,
+}
+
+impl Table {
+    fn of(data: &Transitions) -> Table {
+        Table {
+            obs_dim: data.obs_dim,
+            act_dim: data.act_dim,
+            obs: data.obs.clone(),
+            act: data.action.clone(),
+            reward: data.reward.clone(),
+            next_obs: data.next_obs.clone(),
+            not_done: data
+                .terminated
+                .iter()
+                .map(|&t| if t { 0.0 } else { 1.0 })
+                .collect(),
+            cap: 0,
+            head: 0,
+        }
+    }
+
+    fn ring(obs_dim: usize, act_dim: usize, cap: usize) -> Table {
+        Table {
+            obs_dim,
+            act_dim,
+            cap,
+            ..Default::default()
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.reward.len()
+    }
+
+    fn push(&mut self, obs: &[f32], act: &[f32], reward: f32, next_obs: &[f32]) {
+        let (od, ad) = (self.obs_dim, self.act_dim);
+        if self.cap > 0 && self.len() == self.cap {
+            let i = self.head;
+            self.obs[i * od..(i + 1) * od].copy_from_slice(obs);
+            self.act[i * ad..(i + 1) * ad].copy_from_slice(act);
+            self.reward[i] = reward;
+            self.next_obs[i * od..(i + 1) * od].copy_from_slice(next_obs);
+            self.not_done[i] = 1.0;
+            self.head = (i + 1) % self.cap;
+        } else {
+            self.obs.extend_from_slice(obs);
+            self.act.extend_from_slice(act);
+            self.reward.push(reward);
+            self.next_obs.extend_from_slice(next_obs);
+            self.not_done.push(1.0);
+        }
+    }
+
+    /// Appends `rows` (uniform with replacement from `rng`) to the flat
+    /// arrays of `out`.
+    fn draw(&self, rows: usize, rng: &mut ChaCha8Rng, out: &mut [Vec<f32>; 5]) {
+        let (od, ad) = (self.obs_dim, self.act_dim);
+        for _ in 0..rows {
+            let i = rng.random_range(0..self.len());
+            out[0].extend_from_slice(&self.obs[i * od..(i + 1) * od]);
+            out[1].extend_from_slice(&self.act[i * ad..(i + 1) * ad]);
+            out[2].push(self.reward[i]);
+            out[3].extend_from_slice(&self.next_obs[i * od..(i + 1) * od]);
+            out[4].push(self.not_done[i]);
+        }
+    }
+}
+
+/// `real` rows from the dataset and the rest of `size` from the model
+/// buffer (all from the dataset while it is empty).
+fn batch(
+    real: &Table,
+    model: Option<&Table>,
+    size: usize,
+    real_rows: usize,
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> Batch {
+    let mut out: [Vec<f32>; 5] = Default::default();
+    match model {
+        Some(m) if m.len() > 0 => {
+            real.draw(real_rows, rng, &mut out);
+            m.draw(size - real_rows, rng, &mut out);
+        }
+        _ => real.draw(size, rng, &mut out),
+    }
+    let [o, a, r, n, d] = out;
+    let (od, ad) = (real.obs_dim, real.act_dim);
+    Batch {
+        obs: matrix(o, size, od, device),
+        act: matrix(a, size, ad, device),
+        reward: matrix(r, size, 1, device),
+        next_obs: matrix(n, size, od, device),
+        not_done: matrix(d, size, 1, device),
+    }
+}
+
+fn scalar(t: Tensor<1>) -> Result<f64> {
+    Ok(crate::model::net::read(t)?
+        .first()
+        .copied()
+        .unwrap_or(f64::NAN as f32) as f64)
+}
+
+fn adam() -> AdamConfig {
+    // PyTorch's defaults (burn's own ε is 1e-5).
+    AdamConfig::new().with_epsilon(1e-8)
+}
+
+/// Running means of the logged quantities between curve rows.
+#[derive(Default)]
+struct Window {
+    n: f64,
+    sums: [f64; 6],
+}
+
+impl Window {
+    fn add(&mut self, v: [f64; 6]) {
+        self.n += 1.0;
+        for (s, x) in self.sums.iter_mut().zip(v) {
+            *s += x;
+        }
+    }
+
+    fn take(&mut self) -> [f64; 6] {
+        let n = self.n.max(1.0);
+        let out = self.sums.map(|s| s / n);
+        *self = Window::default();
+        out
+    }
+}
+
+/// Trains a policy on `inputs` by `config`.
+pub fn train(
+    inputs: &Inputs<'_>,
+    config: &TrainConfig,
+    progress: &dyn Progress,
+) -> Result<TrainOutput> {
+    config.validate()?;
+    let data = inputs.data;
+    if data.len() == 0 {
+        return Err(Error::Inputs("the dataset has no transitions".into()));
+    }
+    // A dataset of an environment lvrep cannot simulate trains without
+    // evaluations.
+    let env: Option<EnvId> = inputs.meta.env.as_deref().and_then(|name| {
+        let id = name.parse().ok();
+        if id.is_none() {
+            tracing::warn!("the dataset's environment `{name}` is not one lvrep simulates: no evaluation during training");
+        }
+        id
+    });
+    let device = crate::model::inference_device().autodiff();
+    let frame = Frame::new(inputs, env, &config.actor_hidden, &device)?;
+    let fmap = match (config.algo, inputs.lvrep) {
+        (Algo::LvrepSac, Some((model, penalty))) => {
+            model.check_dims("the dataset", data.obs_dim, data.act_dim)?;
+            Some(FeatureMap::new(model, penalty, &device)?)
+        }
+        (Algo::LvrepSac, None) => {
+            return Err(Error::Inputs(
+                "`lvrep_sac` needs a latent model and its penalty".into(),
+            ));
+        }
+        (Algo::Bc, _) => None,
+    };
+    let mut t = Trainer {
+        config,
+        frame,
+        real: Table::of(data),
+        model_buffer: None,
+        actor: ActorNet::init(
+            data.obs_dim,
+            data.act_dim,
+            &config.actor_hidden,
+            &mut rng(config.seed, stream::INIT),
+            &device,
+        ),
+        batch_rng: rng(config.seed, stream::BATCH),
+        noise_rng: rng(config.seed, stream::NOISE),
+        device,
+        env,
+    };
+    let started = Instant::now();
+    let task = progress.task(
+        match config.algo {
+            Algo::LvrepSac => "train (lv-rep sac)",
+            Algo::Bc => "train (bc)",
+        },
+        Some(config.steps),
+    );
+    let out = match fmap {
+        Some(f) => t.sac(&f, inputs.lvrep.map(|(m, _)| m), &*task, started),
+        None => t.bc(&*task, started),
+    };
+    task.finish();
+    out
+}
+
+struct Trainer<'a> {
+    config: &'a TrainConfig,
+    frame: Frame,
+    real: Table,
+    model_buffer: Option<Table>,
+    actor: ActorNet,
+    batch_rng: ChaCha8Rng,
+    noise_rng: ChaCha8Rng,
+    device: Device,
+    env: Option<EnvId>,
+}
+
+impl Trainer<'_> {
+    fn noise(&mut self, rows: usize, cols: usize) -> Tensor<2> {
+        matrix(
+            normals(&mut self.noise_rng, rows * cols),
+            rows,
+            cols,
+            &self.device,
+        )
+    }
+
+    fn snapshot(&self, step: u64, eval: Option<EvalPoint>) -> Result<Snapshot> {
+        Ok(Snapshot {
+            step,
+            config: self.frame.config.clone(),
+            tensors: self.actor.tensors()?,
+            eval,
+        })
+    }
+
+    /// The deterministic policy's score over `eval_episodes` seeded episodes.
+    fn evaluate(&self) -> Result<Option<EvalPoint>> {
+        let Some(env) = self.env else { return Ok(None) };
+        let actor = Actor::new(self.frame.config.clone(), &self.actor.tensors()?)
+            .map_err(|e| Error::Inputs(format!("the trained actor: {e}")))?;
+        let policy = Policy::from_actor(actor, "training");
+        let spec = EvaluateSpec {
+            env,
+            episodes: self.config.eval_episodes,
+            seed: self.config.seed,
+        };
+        let r = evaluate(&spec, &policy, &NoProgress)?;
+        Ok(Some(EvalPoint {
+            return_mean: r.ret.mean,
+            return_std: r.ret.std,
+            normalized_score: r.normalized_score.map(|s| s.mean),
+        }))
+    }
+
+    /// Whether step `s` (1-based) evaluates: every `eval_every`, and the last.
+    fn evaluates_at(&self, s: u64) -> bool {
+        self.env.is_some()
+            && (s == self.config.steps
+                || (self.config.eval_every > 0 && s % self.config.eval_every == 0))
+    }
+
+    /// Bookkeeping after step `s`: curve rows, evaluation, best snapshot,
+    /// progress message.
+    #[allow(clippy::too_many_arguments)]
+    fn after_step(
+        &self,
+        s: u64,
+        window: &mut Window,
+        sac: bool,
+        curve: &mut Vec<CurveRow>,
+        best: &mut Option<Snapshot>,
+        task: &dyn crate::progress::Task,
+        started: Instant,
+    ) -> Result<()> {
+        task.inc(1);
+        let log = s % self.config.log_every == 0 || s == self.config.steps;
+        let eval_now = self.evaluates_at(s);
+        if !(log || eval_now) {
+            return Ok(());
+        }
+        let eval = if eval_now { self.evaluate()? } else { None };
+        let v = window.take();
+        if !v[0].is_finite() {
+            return Err(Error::Diverged {
+                step: s,
+                what: "critic loss",
+                value: v[0],
+            });
+        }
+        let some = |x: f64| sac.then_some(x);
+        let row = CurveRow {
+            step: s,
+            seconds: started.elapsed().as_secs_f64(),
+            loss: v[0],
+            actor_loss: some(v[1]),
+            alpha: some(v[2]),
+            q_mean: some(v[3]),
+            b_data: some(v[4]),
+            b_policy: some(v[5]),
+            eval,
+        };
+        let mut msg = if sac {
+            format!(
+                "step {s}: critic {:.4} actor {:.3} α {:.3} Q {:.2} b(data) {:.4} b(π) {:.4}",
+                v[0], v[1], v[2], v[3], v[4], v[5]
+            )
+        } else {
+            format!("step {s}: bc loss {:.5}", v[0])
+        };
+        if let Some(e) = eval {
+            msg += &format!(" | return {:.1}", e.return_mean);
+            if let Some(sc) = e.normalized_score {
+                msg += &format!(" (score {sc:.1})");
+            }
+            let better = best
+                .as_ref()
+                .and_then(|b| b.eval)
+                .is_none_or(|b| e.return_mean > b.return_mean);
+            if better {
+                *best = Some(self.snapshot(s, Some(e))?);
+            }
+        }
+        task.set_message(msg);
+        curve.push(row);
+        Ok(())
+    }
+
+    fn finish(
+        &self,
+        curve: Vec<CurveRow>,
+        best: Option<Snapshot>,
+        started: Instant,
+    ) -> Result<TrainOutput> {
+        let last_eval = curve.last().and_then(|r| r.eval);
+        Ok(TrainOutput {
+            last: self.snapshot(self.config.steps, last_eval)?,
+            best,
+            curve,
+            updates_per_second: self.config.steps as f64
+                / started.elapsed().as_secs_f64().max(1e-9),
+        })
+    }
+
+    fn bc(&mut self, task: &dyn crate::progress::Task, started: Instant) -> Result<TrainOutput> {
+        let c = self.config;
+        let mut opt = adam().init();
+        let (mut curve, mut best, mut window) = (Vec::new(), None, Window::default());
+        for s in 1..=c.steps {
+            if interrupted() {
+                return Err(Error::Interrupted);
+            }
+            let b = batch(
+                &self.real,
+                None,
+                c.batch_size,
+                c.batch_size,
+                &mut self.batch_rng,
+                &self.device,
+            );
+            let target = self.frame.unit(b.act);
+            let pred = self.actor.deterministic(self.frame.norm(b.obs));
+            let loss = (pred - target).square().mean();
+            let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
+            let l = scalar(loss.detach())?;
+            self.actor = opt.step(c.actor_lr, self.actor.clone(), grads);
+            window.add([l, 0.0, 0.0, 0.0, 0.0, 0.0]);
+            self.after_step(s, &mut window, false, &mut curve, &mut best, task, started)?;
+        }
+        self.finish(curve, best, started)
+    }
+
+    /// φ and r̂ of (obs, raw action), with feature noise when the penalty's
+    /// features are Monte Carlo.
+    fn phi(&mut self, f: &FeatureMap, obs: Tensor<2>, act: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let noise = f.needs_noise().then(|| {
+            let rows = obs.dims()[0];
+            self.noise(rows, f.dim())
+        });
+        f.phi(obs, act, noise)
+    }
+
+    fn sac(
+        &mut self,
+        f: &FeatureMap,
+        model: Option<&LatentModel>,
+        task: &dyn crate::progress::Task,
+        started: Instant,
+    ) -> Result<TrainOutput> {
+        let c = self.config;
+        let ad = self.real.act_dim;
+        let mut critic_rng = rng(c.seed, stream::CRITIC_INIT);
+        let mut critics = Critics::init(f.dim(), &c.critic_hidden, &mut critic_rng, &self.device);
+        let mut target = critics.frozen();
+        let mut log_alpha = LogAlpha::new(c.init_temperature, &self.device);
+        let (mut actor_opt, mut critic_opt, mut alpha_opt) =
+            (adam().init(), adam().init(), adam().init());
+        let target_entropy = c.target_entropy.unwrap_or(-(ad as f64));
+        let bootstrap = c.pessimism == Pessimism::PenalisedBootstrap;
+        let beta = c.penalty_weight;
+        let rollouts = (c.pessimism == Pessimism::ModelRollouts)
+            .then(|| model.expect("lvrep_sac has a model"));
+        if rollouts.is_some() {
+            self.model_buffer = Some(Table::ring(self.real.obs_dim, ad, c.model_buffer));
+        }
+        let mut rollout_rng = rng(c.seed, stream::ROLLOUT);
+        let real_rows =
+            ((c.batch_size as f64 * c.real_ratio).round() as usize).clamp(0, c.batch_size);
+        let (mut curve, mut best, mut window) = (Vec::new(), None, Window::default());
+        for s in 1..=c.steps {
+            if interrupted() {
+                return Err(Error::Interrupted);
+            }
+            if let Some(m) = rollouts
+                && (s - 1) % c.rollout_every == 0
+            {
+                self.rollout(f, m, &mut rollout_rng)?;
+            }
+            let b = batch(
+                &self.real,
+                self.model_buffer.as_ref(),
+                c.batch_size,
+                real_rows,
+                &mut self.batch_rng,
+                &self.device,
+            );
+            let alpha = log_alpha.value.val().exp().detach().reshape([1, 1]);
+
+            // Targets (no gradient).
+            let eps = self.noise(c.batch_size, ad);
+            let next = self.actor.sample(self.frame.norm(b.next_obs.clone()), eps);
+            let (next_a, next_logp) = (next.action.detach(), next.log_prob.detach());
+            let (phi_n, r_n) = self.phi(f, b.next_obs, self.frame.raw(next_a));
+            let (phi_n, r_n) = (phi_n.detach(), r_n.detach());
+            let mut v = target.min(phi_n.clone(), r_n) - alpha.clone() * next_logp;
+            let (phi, r_hat) = self.phi(f, b.obs.clone(), b.act);
+            let (phi, r_hat) = (phi.detach(), r_hat.detach());
+            let b_data = f.penalty(phi.clone()).detach();
+            let mut reward = b.reward;
+            if bootstrap {
+                v = v - f.penalty(phi_n) * beta;
+                reward = reward - b_data.clone() * beta;
+            }
+            let y = (reward + b.not_done * v * c.gamma).detach();
+
+            // Critics.
+            let (q1, q2) = critics.forward(phi, r_hat);
+            let q_mean = scalar(q1.clone().detach().mean())?;
+            let critic_loss = (q1 - y.clone()).square().mean() + (q2 - y).square().mean();
+            let grads = GradientsParams::from_grads(critic_loss.backward(), &critics);
+            let critic_l = scalar(critic_loss.detach())? / 2.0;
+            critics = critic_opt.step(c.critic_lr, critics, grads);
+
+            // Actor.
+            let eps = self.noise(c.batch_size, ad);
+            let draw = self.actor.sample(self.frame.norm(b.obs.clone()), eps);
+            let (phi_pi, r_pi) = self.phi(f, b.obs, self.frame.raw(draw.action));
+            let frozen = critics.frozen();
+            let b_pi = f.penalty(phi_pi.clone());
+            let mut actor_loss = alpha * draw.log_prob.clone() - frozen.min(phi_pi, r_pi);
+            if bootstrap {
+                actor_loss = actor_loss + b_pi.clone() * beta;
+            }
+            let actor_loss = actor_loss.mean();
+            let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
+            let actor_l = scalar(actor_loss.detach())?;
+            self.actor = actor_opt.step(c.actor_lr, self.actor.clone(), grads);
+
+            // Temperature.
+            let logp = draw.log_prob.detach();
+            let alpha_loss = (log_alpha.value.val().reshape([1, 1]) * (logp + target_entropy))
+                .mean()
+                .neg();
+            let grads = GradientsParams::from_grads(alpha_loss.backward(), &log_alpha);
+            log_alpha = alpha_opt.step(c.alpha_lr, log_alpha, grads);
+
+            target = target.soft_update(&critics, c.tau);
+            let alpha_v = scalar(log_alpha.value.val().exp().detach())?;
+            window.add([
+                critic_l,
+                actor_l,
+                alpha_v,
+                q_mean,
+                scalar(b_data.mean())?,
+                scalar(b_pi.detach().mean())?,
+            ]);
+            self.after_step(s, &mut window, true, &mut curve, &mut best, task, started)?;
+        }
+        self.finish(curve, best, started)
+    }
+
+    /// One round of model rollouts: `rollout_batch` dataset states, then
+    /// `rollout_horizon` steps of π (sampled) in T̂, each stored with reward
+    /// r̂ − β b(s,a). Model transitions never terminate (T̂ has no health
+    /// check).
+    fn rollout(&mut self, f: &FeatureMap, model: &LatentModel, rng: &mut ChaCha8Rng) -> Result<()> {
+        let c = self.config;
+        let (od, ad) = (self.real.obs_dim, self.real.act_dim);
+        let n = c.rollout_batch;
+        let mut obs = Vec::with_capacity(n * od);
+        for _ in 0..n {
+            let i = rng.random_range(0..self.real.len());
+            obs.extend_from_slice(&self.real.obs[i * od..(i + 1) * od]);
+        }
+        for _ in 0..c.rollout_horizon {
+            let o = matrix(obs.clone(), n, od, &self.device);
+            let eps = matrix(normals(rng, n * ad), n, ad, &self.device);
+            let act = self
+                .frame
+                .raw(self.actor.sample(self.frame.norm(o.clone()), eps).action)
+                .detach();
+            let act_v = crate::model::net::read(act.clone())?;
+            let noise = f
+                .needs_noise()
+                .then(|| matrix(normals(rng, n * f.dim()), n, f.dim(), &self.device));
+            let (phi, _) = f.phi(o, act, noise);
+            let b = crate::model::net::read(f.penalty(phi).detach())?;
+            let step = model.sample(&obs, &act_v, rng)?;
+            let buf = self.model_buffer.as_mut().expect("rollouts have a buffer");
+            for i in 0..n {
+                let r = step.reward[i] - (c.penalty_weight as f32) * b[i];
+                buf.push(
+                    &obs[i * od..(i + 1) * od],
+                    &act_v[i * ad..(i + 1) * ad],
+                    r,
+                    &step.next_obs[i * od..(i + 1) * od],
+                );
+            }
+            if step.next_obs.iter().any(|x| !x.is_finite()) {
+                return Err(Error::Diverged {
+                    step: 0,
+                    what: "model rollout state",
+                    value: f64::NAN,
+                });
+            }
+            obs = step.next_obs;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,224 @@
+//! The networks `train` optimises, as burn modules: the tanh-Gaussian
+//! actor (exported in the policy directory format, [`crate::policy::format`])
+//! and the twin critics on φ (DESIGN.md 2.4):
+//! Q(s,a) = w₀ r̂(s,a) + w₁ᵀφ(s,a) + MLP(φ(s,a)), where MLP is
+//! `critic_hidden` ReLU layers and a scalar output (with one hidden layer it
+//! is the paper's w₂ᵀσ(W₃ᵀφ)). Weights start as PyTorch's `nn.Linear`
+//! default, drawn from the run's seeded generator.
+
+use std::collections::BTreeMap;
+use std::f64::consts::PI;
+
+use burn::module::{Module, Param};
+use burn::nn::Linear;
+use burn::tensor::activation::softplus;
+use burn::tensor::{Device, Tensor};
+use rand::Rng;
+
+use crate::model::net::{self, Mlp, Named};
+use crate::policy::actor::{LOG_STD_MAX, LOG_STD_MIN};
+use crate::policy::format::{self, Tensors};
+
+use super::Result;
+
+/// π(a|s): `trunk` (ReLU after every layer), then the `mean` and `log_std`
+/// heads, on normalised observations; the action is tanh(u) scaled to the box.
+#[derive(Module, Debug)]
+pub struct ActorNet {
+    pub trunk: Mlp,
+    pub mean: Linear,
+    pub log_std: Linear,
+}
+
+/// A reparameterised draw of π(·|s): the action in `[-1, 1]` units and
+/// log π of it, `[B, act_dim]` and `[B, 1]`.
+pub struct Draw {
+    pub action: Tensor<2>,
+    pub log_prob: Tensor<2>,
+}
+
+impl ActorNet {
+    pub fn init(
+        obs_dim: usize,
+        act_dim: usize,
+        hidden: &[usize],
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        let widths = net::widths(obs_dim, hidden, None);
+        let trunk = net::mlp(rng, &widths, device);
+        let h = *widths.last().unwrap_or(&obs_dim);
+        ActorNet {
+            trunk,
+            mean: net::uniform_linear(rng, h, act_dim, device),
+            log_std: net::uniform_linear(rng, h, act_dim, device),
+        }
+    }
+
+    pub(crate) fn heads(&self, obs_n: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let h = self.trunk.forward(obs_n, true);
+        (
+            self.mean.forward(h.clone()),
+            // The policy format's forward pass clamps the same.
+            self.log_std
+                .forward(h)
+                .clamp(f64::from(LOG_STD_MIN), f64::from(LOG_STD_MAX)),
+        )
+    }
+
+    /// tanh(mean), the deterministic action `[B, act_dim]` in `[-1, 1]`.
+    pub fn deterministic(&self, obs_n: Tensor<2>) -> Tensor<2> {
+        self.heads(obs_n).0.tanh()
+    }
+
+    /// u = mean + σ ε, a = tanh(u), log π(a|s) = Σ [log N(u; mean, σ) −
+    /// log(1 − tanh²u)], the last term as 2(log 2 − u − softplus(−2u)).
+    pub fn sample(&self, obs_n: Tensor<2>, eps: Tensor<2>) -> Draw {
+        let (mean, log_std) = self.heads(obs_n);
+        let u = mean + log_std.clone().exp() * eps.clone();
+        let gauss = (eps.square() * -0.5 - log_std - 0.5 * (2.0 * PI).ln()).sum_dim(1);
+        let squash =
+            ((u.clone() * -1.0 + 2f64.ln() - softplus(u.clone() * -2.0, 1.0)) * 2.0).sum_dim(1);
+        Draw {
+            action: u.tanh(),
+            log_prob: gauss - squash,
+        }
+    }
+
+    /// The weights as the policy format names them.
+    pub fn tensors(&self) -> Result<Tensors> {
+        let mut named = BTreeMap::<String, Named>::new();
+        for (i, l) in self.trunk.layers.iter().enumerate() {
+            net::put_linear(&mut named, &format!("trunk.{i}"), l)?;
+        }
+        net::put_linear(&mut named, "mean", &self.mean)?;
+        net::put_linear(&mut named, "log_std", &self.log_std)?;
+        Ok(named
+            .into_iter()
+            .map(|(k, n)| {
+                (
+                    k,
+                    format::Tensor {
+                        shape: n.shape,
+                        data: n.data,
+                    },
+                )
+            })
+            .collect())
+    }
+}
+
+/// One critic: w₀ r̂ + w₁ᵀφ + MLP(φ).
+#[derive(Module, Debug)]
+pub struct QNet {
+    /// w₀ (1 → 1, no bias).
+    pub reward: Linear,
+    /// w₁ (m → 1, no bias).
+    pub linear: Linear,
+    /// φ → hidden… → 1.
+    pub mlp: Mlp,
+}
+
+impl QNet {
+    fn init(m: usize, hidden: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
+        let no_bias = |mut l: Linear| {
+            l.bias = None;
+            l
+        };
+        QNet {
+            reward: no_bias(net::uniform_linear(rng, 1, 1, device)),
+            linear: no_bias(net::uniform_linear(rng, m, 1, device)),
+            mlp: net::mlp(rng, &net::widths(m, hidden, Some(1)), device),
+        }
+    }
+
+    /// Q `[B, 1]` from φ `[B, m]` and r̂ `[B, 1]`.
+    pub fn forward(&self, phi: Tensor<2>, r_hat: Tensor<2>) -> Tensor<2> {
+        self.reward.forward(r_hat) + self.linear.forward(phi.clone()) + self.mlp.forward(phi, false)
+    }
+}
+
+/// The twin critics.
+#[derive(Module, Debug)]
+pub struct Critics {
+    pub q1: QNet,
+    pub q2: QNet,
+}
+
+impl Critics {
+    pub fn init(m: usize, hidden: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
+        Critics {
+            q1: QNet::init(m, hidden, rng, device),
+            q2: QNet::init(m, hidden, rng, device),
+        }
+    }
+
+    /// (Q₁, Q₂), `[B, 1]` each.
+    pub fn forward(&self, phi: Tensor<2>, r_hat: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        (
+            self.q1.forward(phi.clone(), r_hat.clone()),
+            self.q2.forward(phi, r_hat),
+        )
+    }
+
+    /// min(Q₁, Q₂), `[B, 1]`.
+    pub fn min(&self, phi: Tensor<2>, r_hat: Tensor<2>) -> Tensor<2> {
+        let (a, b) = self.forward(phi, r_hat);
+        a.min_pair(b)
+    }
+
+    /// A graph-free copy, for the target critics.
+    pub fn frozen(&self) -> Critics {
+        self.clone().no_grad()
+    }
+
+    /// Polyak averaging: τ·online + (1 − τ)·self, frozen.
+    pub fn soft_update(self, online: &Critics, tau: f64) -> Critics {
+        let q = |t: QNet, o: &QNet| QNet {
+            reward: lerp(t.reward, &o.reward, tau),
+            linear: lerp(t.linear, &o.linear, tau),
+            mlp: Mlp {
+                layers: t
+                    .mlp
+                    .layers
+                    .into_iter()
+                    .zip(&o.mlp.layers)
+                    .map(|(t, o)| lerp(t, o, tau))
+                    .collect(),
+            },
+        };
+        Critics {
+            q1: q(self.q1, &online.q1),
+            q2: q(self.q2, &online.q2),
+        }
+        .no_grad()
+    }
+}
+
+fn lerp(target: Linear, online: &Linear, tau: f64) -> Linear {
+    // Detached: a parameter must be a leaf of the graph.
+    fn mix<const D: usize>(t: Tensor<D>, o: Tensor<D>, tau: f64) -> Tensor<D> {
+        (t * (1.0 - tau) + o * tau).detach()
+    }
+    Linear {
+        weight: Param::from_tensor(mix(target.weight.val(), online.weight.val(), tau)),
+        bias: match (target.bias, &online.bias) {
+            (Some(t), Some(o)) => Some(Param::from_tensor(mix(t.val(), o.val(), tau))),
+            _ => None,
+        },
+    }
+}
+
+/// log α of the entropy temperature, learned.
+#[derive(Module, Debug)]
+pub struct LogAlpha {
+    pub value: Param<Tensor<1>>,
+}
+
+impl LogAlpha {
+    pub fn new(init_temperature: f64, device: &Device) -> Self {
+        LogAlpha {
+            value: Param::from_tensor(Tensor::from_floats([init_temperature.ln() as f32], device)),
+        }
+    }
+}

@@ -1,0 +1,302 @@
+//! `train`'s maths against direct computations: the tanh-Gaussian log
+//! density, φ and b on tensors against the penalty module's f64 code, the
+//! exported actor against the policy format's own forward pass, Polyak
+//! averaging; and bit-reproducibility of a whole (short) run.
+
+use burn::tensor::Device;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::features::FeatureMap;
+use super::nets::{ActorNet, Critics};
+use super::*;
+use crate::model::LatentKind;
+use crate::model::elbo::matrix;
+use crate::model::net::read;
+use crate::model::tests::{linear_gaussian_with, small};
+use crate::penalty::{FeatureMode, PenaltyConfig};
+use crate::policy::Sampling;
+
+fn cpu() -> Device {
+    crate::model::inference_device()
+}
+
+fn seeded(n: usize, seed: u64, scale: f32) -> Vec<f32> {
+    normals(&mut ChaCha8Rng::seed_from_u64(seed), n)
+        .into_iter()
+        .map(|x| x * scale)
+        .collect()
+}
+
+/// log π(a|s) of a tanh-Gaussian against the sum written out in f64:
+/// Σ [log N(u; μ, σ) − log(1 − tanh²u)], to 1e-4 relative.
+#[test]
+fn tanh_gaussian_log_prob_matches_a_direct_computation() {
+    let d = cpu();
+    let actor = ActorNet::init(5, 3, &[16], &mut ChaCha8Rng::seed_from_u64(1), &d);
+    let (b, ad) = (7, 3);
+    let obs = matrix(seeded(b * 5, 2, 1.0), b, 5, &d);
+    let eps_v = seeded(b * ad, 3, 1.0);
+    let eps = matrix(eps_v.clone(), b, ad, &d);
+    let (mean, log_std) = actor.heads(obs.clone());
+    let (mean, log_std) = (read(mean).unwrap(), read(log_std).unwrap());
+    let draw = actor.sample(obs, eps);
+    let (a, lp) = (read(draw.action).unwrap(), read(draw.log_prob).unwrap());
+    for r in 0..b {
+        let mut want = 0.0f64;
+        for j in 0..ad {
+            let k = r * ad + j;
+            let (m, ls, e) = (mean[k] as f64, log_std[k] as f64, eps_v[k] as f64);
+            let u = m + ls.exp() * e;
+            want += -0.5 * e * e - ls - 0.5 * (2.0 * std::f64::consts::PI).ln();
+            want -= (1.0 - u.tanh().powi(2)).ln();
+            assert!((a[k] as f64 - u.tanh()).abs() < 1e-6);
+        }
+        let got = lp[r] as f64;
+        assert!(
+            (got - want).abs() < 1e-4 * want.abs().max(1.0),
+            "row {r}: {got} vs {want}"
+        );
+    }
+}
+
+/// The exported actor is the policy format's actor: its deterministic
+/// action equals `Actor::act` (the Rust reader of `actor.safetensors`) on
+/// the same raw observations, to float32 rounding.
+#[test]
+fn the_exported_actor_acts_as_the_policy_format_reads_it() {
+    let d = cpu();
+    let net = ActorNet::init(4, 2, &[8, 8], &mut ChaCha8Rng::seed_from_u64(4), &d);
+    let mut config = PolicyConfig::new(
+        4,
+        vec![8, 8],
+        Activation::Relu,
+        vec![-1.0, -2.0],
+        vec![1.0, 0.0],
+    );
+    config.obs_mean = vec![0.5, -0.5, 1.0, 0.0];
+    config.obs_std = vec![2.0, 1.0, 0.5, 1.5];
+    let actor = Actor::new(config.clone(), &net.tensors().unwrap()).unwrap();
+    let obs = seeded(6 * 4, 5, 2.0);
+    let normed: Vec<f32> = obs
+        .chunks(4)
+        .flat_map(|o| {
+            (0..4).map(move |j| (o[j] - [0.5, -0.5, 1.0, 0.0][j]) / [2.0, 1.0, 0.5, 1.5][j])
+        })
+        .collect();
+    let u = read(net.deterministic(matrix(normed, 6, 4, &d))).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    for r in 0..6 {
+        let o: Vec<f64> = obs[r * 4..(r + 1) * 4].iter().map(|&x| x as f64).collect();
+        let mut a = Vec::new();
+        actor.act(&o, Sampling::DETERMINISTIC, &mut rng, &mut a);
+        // The box [-1, 1] × [-2, 0]: half widths 1, 1; centres 0, -1.
+        let want = [u[r * 2], u[r * 2 + 1] - 1.0];
+        for j in 0..2 {
+            assert!((a[j] - want[j]).abs() < 1e-5, "row {r}: {a:?} vs {want:?}");
+        }
+    }
+}
+
+fn fitted(kind: LatentKind, features: FeatureMode) -> (LatentModel, Penalty, Transitions) {
+    let (data, meta) = linear_gaussian_with(20, 40, 5, 0.5);
+    let model = crate::model::fit(&data, &meta, &small(kind), &NoProgress)
+        .unwrap()
+        .model;
+    let pc = PenaltyConfig {
+        num_features: 32,
+        features,
+        ..Default::default()
+    };
+    let (penalty, _) =
+        crate::penalty::dataset::fit(&model, &data.obs, &data.action, &pc, &NoProgress).unwrap();
+    (model, penalty, data)
+}
+
+/// φ and b on tensors equal the penalty module's f64 φ (closed form, or
+/// class probabilities) and its b from the Cholesky factor, to 1e-4 of the
+/// largest value (float32 against float64).
+fn features_match_the_penalty_module(kind: LatentKind) {
+    let (model, penalty, data) = fitted(kind, FeatureMode::ClosedForm);
+    let d = cpu();
+    let f = FeatureMap::new(&model, &penalty, &d).unwrap();
+    assert!(!f.needs_noise());
+    let n = 50;
+    let (od, ad) = (data.obs_dim, data.act_dim);
+    let obs = &data.obs[..n * od];
+    let act = &data.action[..n * ad];
+    let want_phi =
+        crate::penalty::dataset::features(&model, penalty.rff.as_ref(), obs, act, 0).unwrap();
+    let want_b = penalty.b(want_phi.as_ref()).unwrap();
+    let (phi, _) = f.phi(
+        matrix(obs.to_vec(), n, od, &d),
+        matrix(act.to_vec(), n, ad, &d),
+        None,
+    );
+    let b = read(f.penalty(phi.clone())).unwrap();
+    let phi = read(phi).unwrap();
+    let m = f.dim();
+    let scale = want_phi
+        .col_iter()
+        .flat_map(|c| c.iter().copied().collect::<Vec<_>>())
+        .fold(0.0f64, |a, x| a.max(x.abs()));
+    for i in 0..n {
+        for j in 0..m {
+            let (g, w) = (phi[i * m + j] as f64, want_phi[(i, j)]);
+            assert!((g - w).abs() < 1e-4 * scale, "φ[{i}, {j}]: {g} vs {w}");
+        }
+    }
+    let b_scale = want_b.iter().fold(0.0f64, |a, x| a.max(*x));
+    for i in 0..n {
+        assert!(
+            (b[i] as f64 - want_b[i]).abs() < 1e-3 * b_scale,
+            "b[{i}]: {} vs {}",
+            b[i],
+            want_b[i]
+        );
+    }
+}
+
+#[test]
+fn features_match_the_penalty_module_gaussian() {
+    features_match_the_penalty_module(LatentKind::Gaussian);
+}
+
+#[test]
+fn features_match_the_penalty_module_categorical() {
+    features_match_the_penalty_module(LatentKind::Categorical);
+}
+
+/// Monte Carlo φ here has the law of the paper's one-z-per-feature form:
+/// averaged over many draws it is the closed form.
+#[test]
+fn monte_carlo_features_average_to_the_closed_form() {
+    let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::MonteCarlo);
+    let d = cpu();
+    let f = FeatureMap::new(&model, &penalty, &d).unwrap();
+    assert!(f.needs_noise());
+    let (od, ad, m, draws) = (data.obs_dim, data.act_dim, f.dim(), 4000);
+    let obs = matrix(data.obs[..od].repeat(draws), draws, od, &d);
+    let act = matrix(data.action[..ad].repeat(draws), draws, ad, &d);
+    let noise = matrix(seeded(draws * m, 8, 1.0), draws, m, &d);
+    let (phi, _) = f.phi(obs, act, Some(noise));
+    let mean = read(phi.mean_dim(0)).unwrap();
+    let (closed, _) = f.phi(
+        matrix(data.obs[..od].to_vec(), 1, od, &d),
+        matrix(data.action[..ad].to_vec(), 1, ad, &d),
+        None,
+    );
+    let closed = read(closed).unwrap();
+    let se = (2.0 / m as f64).sqrt() / (draws as f64).sqrt();
+    for j in 0..m {
+        assert!(
+            (mean[j] as f64 - closed[j] as f64).abs() < 5.0 * se,
+            "feature {j}: {} vs {}",
+            mean[j],
+            closed[j]
+        );
+    }
+}
+
+#[test]
+fn soft_update_is_a_polyak_average() {
+    let d = cpu();
+    let a = Critics::init(6, &[4], &mut ChaCha8Rng::seed_from_u64(1), &d);
+    let b = Critics::init(6, &[4], &mut ChaCha8Rng::seed_from_u64(2), &d);
+    let w = |c: &Critics| read(c.q1.mlp.layers[0].weight.val()).unwrap();
+    let (wa, wb) = (w(&a), w(&b));
+    let mixed = a.soft_update(&b, 0.25);
+    for ((m, x), y) in w(&mixed).iter().zip(&wa).zip(&wb) {
+        assert!((m - (0.75 * x + 0.25 * y)).abs() < 1e-6);
+    }
+}
+
+fn tiny_config(algo: Algo, pessimism: Pessimism, seed: u64) -> TrainConfig {
+    TrainConfig {
+        algo,
+        pessimism,
+        steps: 12,
+        batch_size: 32,
+        actor_hidden: vec![16],
+        critic_hidden: vec![16],
+        rollout_batch: 20,
+        rollout_every: 5,
+        log_every: 4,
+        seed,
+        ..Default::default()
+    }
+}
+
+fn bits(s: &Snapshot) -> Vec<(String, Vec<u32>)> {
+    s.tensors
+        .iter()
+        .map(|(k, t)| (k.clone(), t.data.iter().map(|x| x.to_bits()).collect()))
+        .collect()
+}
+
+/// The same seed gives the same policy bits (every algorithm and mode);
+/// another seed does not. The dataset names no simulated env, so nothing
+/// is evaluated, and the curve has a row every `log_every` steps.
+#[test]
+fn the_same_seed_gives_the_same_policy_bits() {
+    let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::MonteCarlo);
+    let meta = DatasetMeta {
+        obs_dim: 3,
+        act_dim: 2,
+        env: None,
+        source: vec![],
+        episodes: 20,
+        transitions: data.len() as u64,
+        lvrep_version: crate::VERSION.into(),
+    };
+    let inputs = Inputs {
+        data: &data,
+        meta: &meta,
+        lvrep: Some((&model, &penalty)),
+    };
+    for (algo, p) in [
+        (Algo::Bc, Pessimism::PenalisedBootstrap),
+        (Algo::LvrepSac, Pessimism::PenalisedBootstrap),
+        (Algo::LvrepSac, Pessimism::ModelRollouts),
+    ] {
+        let run = |seed| train(&inputs, &tiny_config(algo, p, seed), &NoProgress).unwrap();
+        let (a, b, c) = (run(3), run(3), run(4));
+        assert_eq!(bits(&a.last), bits(&b.last), "{algo:?} {p:?}");
+        assert_ne!(bits(&a.last), bits(&c.last), "{algo:?} {p:?}");
+        assert_eq!(
+            a.curve.iter().map(|r| r.step).collect::<Vec<_>>(),
+            [4, 8, 12]
+        );
+        assert!(a.best.is_none() && a.curve.iter().all(|r| r.eval.is_none()));
+        assert!(a.curve.iter().all(|r| r.loss.is_finite()));
+        if algo == Algo::LvrepSac {
+            assert!(a.curve.iter().all(|r| r.b_data.is_some_and(|b| b >= 0.0)));
+        }
+    }
+}
+
+#[test]
+fn sac_without_a_penalty_and_a_mismatched_penalty_are_refused() {
+    let (_, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
+    let (_, meta) = linear_gaussian_with(1, 2, 0, 1.0);
+    let no = Inputs {
+        data: &data,
+        meta: &meta,
+        lvrep: None,
+    };
+    let e = train(
+        &no,
+        &tiny_config(Algo::LvrepSac, Pessimism::PenalisedBootstrap, 0),
+        &NoProgress,
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("needs a latent model"), "{e}");
+    // A categorical model with the Gaussian model's penalty.
+    let (cat, _, _) = fitted(LatentKind::Categorical, FeatureMode::ClosedForm);
+    let e = FeatureMap::new(&cat, &penalty, &cpu()).err().unwrap();
+    assert!(
+        e.to_string()
+            .contains("was not built for this categorical model"),
+        "{e}"
+    );
+}
