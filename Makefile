@@ -23,9 +23,9 @@ setup: setup-system setup-python
 build: setup-system
 	$(CARGO) build --locked
 
-## The main job: the example pipeline on a log shipped in datasets/, ending in a report.
+## The main job: the quickstart pipeline (ingest, fit, penalty, train, evaluate) on a Hopper log shipped in datasets/, ending in a report.
 demo: build
-	$(CARGO) run --locked --quiet -- run pipelines/ingest-example.toml
+	$(CARGO) run --locked --quiet -- run pipelines/quickstart.toml
 
 lint: setup-system
 	$(CARGO) fmt --check

@@ -13,4 +13,5 @@ mod ingest_cli;
 mod penalty_cli;
 mod pipeline_cache;
 mod pipeline_cli;
+mod quickstart;
 mod train_cli;

@@ -197,7 +197,7 @@ impl Frame {
                     }
                 }
                 for d in 0..ad {
-                    if !(hi[d] > lo[d]) {
+                    if hi[d] <= lo[d] {
                         (lo[d], hi[d]) = (lo[d] - 1.0, lo[d] + 1.0);
                     }
                 }
@@ -414,7 +414,7 @@ pub fn train(
 ) -> Result<TrainOutput> {
     config.validate()?;
     let data = inputs.data;
-    if data.len() == 0 {
+    if data.is_empty() {
         return Err(Error::Inputs("the dataset has no transitions".into()));
     }
     // A dataset of an environment lvrep cannot simulate trains without
@@ -527,7 +527,7 @@ impl Trainer<'_> {
     fn evaluates_at(&self, s: u64) -> bool {
         self.env.is_some()
             && (s == self.config.steps
-                || (self.config.eval_every > 0 && s % self.config.eval_every == 0))
+                || (self.config.eval_every > 0 && s.is_multiple_of(self.config.eval_every)))
     }
 
     /// Bookkeeping after step `s`: curve rows, evaluation, best snapshot,
@@ -544,7 +544,7 @@ impl Trainer<'_> {
         started: Instant,
     ) -> Result<()> {
         task.inc(1);
-        let log = s % self.config.log_every == 0 || s == self.config.steps;
+        let log = s.is_multiple_of(self.config.log_every) || s == self.config.steps;
         let eval_now = self.evaluates_at(s);
         if !(log || eval_now) {
             return Ok(());

@@ -42,7 +42,7 @@ fn tanh_gaussian_log_prob_matches_a_direct_computation() {
     let (mean, log_std) = (read(mean).unwrap(), read(log_std).unwrap());
     let draw = actor.sample(obs, eps);
     let (a, lp) = (read(draw.action).unwrap(), read(draw.log_prob).unwrap());
-    for r in 0..b {
+    for (r, &got) in lp.iter().enumerate() {
         let mut want = 0.0f64;
         for j in 0..ad {
             let k = r * ad + j;
@@ -52,7 +52,7 @@ fn tanh_gaussian_log_prob_matches_a_direct_computation() {
             want -= (1.0 - u.tanh().powi(2)).ln();
             assert!((a[k] as f64 - u.tanh()).abs() < 1e-6);
         }
-        let got = lp[r] as f64;
+        let got = got as f64;
         assert!(
             (got - want).abs() < 1e-4 * want.abs().max(1.0),
             "row {r}: {got} vs {want}"
