@@ -5,7 +5,7 @@ CARGO ?= cargo
 VENV := .venv
 export LVREP_PYTHON := $(abspath $(VENV))/bin/python
 
-.PHONY: demo test setup setup-system setup-python build lint bench-ingest bench-env clean-cache
+.PHONY: demo test setup setup-system setup-python build lint bench-ingest bench-env bench-learn clean-cache
 
 # Debian packages, then MuJoCo 3.17.0 and Gymnasium's model XML from PyPI
 # wheels into .deps/ (the build links and embeds them, so before any cargo).
@@ -42,6 +42,11 @@ bench-ingest: setup
 ## Env steps/s against Gymnasium and the bare mj_step loop; writes reports/bench/env.json.
 bench-env: setup
 	$(CARGO) bench --locked --bench env
+
+## ELBO steps/s and SAC updates/s against PyTorch, Σ against numpy; writes reports/bench/learn.json.
+bench-learn: setup
+	bash scripts/setup-bench-python.sh
+	$(CARGO) bench --locked --bench learn
 
 clean-cache:
 	rm -rf .lvrep/cache
