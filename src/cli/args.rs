@@ -176,6 +176,9 @@ pub struct PenaltyArgs {
     /// The directory to write (penalty.safetensors, penalty.json, penalty.parquet, b_histogram.svg, the model).
     #[arg(short, long, required = true)]
     pub out: Option<PathBuf>,
+    /// Also write φ(s,a) at every transition (features.parquet: episode, step, phi).
+    #[arg(long)]
+    pub export_features: bool,
     /// Recompute even if the cache holds this penalty.
     #[arg(long)]
     pub force: bool,

@@ -368,8 +368,8 @@ fn penalty(g: &Global, bars: &Bars, a: PenaltyArgs) -> Result<()> {
     use crate::model::checkpoint::{CONFIG_FILE, WEIGHTS_FILE};
     use crate::stages::fit::DataRef;
     use crate::stages::penalty::{
-        FACTOR_FILE, ModelRef, PLOT_FILE, PenaltyStage, PenaltyStageConfig, REPORT_FILE,
-        VALUES_FILE,
+        FACTOR_FILE, FEATURES_FILE, ModelRef, PLOT_FILE, PenaltyStage, PenaltyStageConfig,
+        REPORT_FILE, VALUES_FILE,
     };
     if let Some(PenaltyCommand::Query(q)) = a.query {
         return penalty_query(g, bars, q);
@@ -388,6 +388,7 @@ fn penalty(g: &Global, bars: &Bars, a: PenaltyArgs) -> Result<()> {
         data: DataRef::Path(data.clone()),
         model: ModelRef::Path(model.clone()),
         penalty: read_config(a.config.as_deref())?,
+        export_features: a.export_features,
     };
     let stage = PenaltyStage::new("penalty", &config)?;
     let outcome = run_alone(g, bars, "penalty", &stage, a.force)?;
@@ -396,6 +397,7 @@ fn penalty(g: &Global, bars: &Bars, a: PenaltyArgs) -> Result<()> {
     for f in [
         FACTOR_FILE,
         VALUES_FILE,
+        FEATURES_FILE,
         PLOT_FILE,
         WEIGHTS_FILE,
         CONFIG_FILE,

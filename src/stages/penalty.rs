@@ -37,6 +37,8 @@ pub const REPORT_FILE: &str = "penalty.json";
 pub const VALUES_FILE: &str = "penalty.parquet";
 /// The histogram of b.
 pub const PLOT_FILE: &str = "b_histogram.svg";
+/// φ at every transition, with `export_features`.
+pub const FEATURES_FILE: &str = "features.parquet";
 
 /// Where the latent model comes from.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -56,6 +58,9 @@ pub struct PenaltyStageConfig {
     pub model: ModelRef,
     #[serde(default)]
     pub penalty: PenaltyConfig,
+    /// Also write φ at every transition (`features.parquet`). Default false.
+    #[serde(default)]
+    pub export_features: bool,
 }
 
 /// Quantiles, mean and extremes of b over the dataset.
@@ -147,6 +152,7 @@ impl Stage for PenaltyStage {
     fn key_config(&self) -> serde_json::Value {
         serde_json::json!({
             "penalty": self.config.penalty,
+            "export_features": self.config.export_features,
             "data": match self.config.data {
                 DataRef::Path(_) => "file",
                 DataRef::Stage { .. } => "upstream",
@@ -222,6 +228,9 @@ impl Stage for PenaltyStage {
             std::fs::write(&p, svg).map_err(|e| Error::Io(crate::io::Error::io(&p, e)))?;
         }
         write_values(&ctx.out_dir.join(VALUES_FILE), &data.episode, &data.step, b)?;
+        if self.config.export_features {
+            write_features(&ctx.out_dir.join(FEATURES_FILE), &model, &penalty, &data)?;
+        }
         Ok(serde_json::json!({ "b": dist, "lambda": meta.lambda, "alpha": meta.alpha }))
     }
 }
@@ -243,6 +252,62 @@ pub fn write_values(path: &Path, episode: &[u32], step: &[u32], b: Vec<f64>) -> 
     )
     .map_err(|e| Error::Io(crate::io::Error::invalid(path, e.to_string())))?;
     crate::io::parquet::write::<Error>(path, schema, &[], [Ok(batch)])
+}
+
+/// `features.parquet`: (episode, step, phi) per transition, φ as a
+/// fixed-size list of m float64 (the values Σ was accumulated from),
+/// computed and written batch by batch.
+fn write_features(
+    path: &Path,
+    model: &LatentModel,
+    penalty: &crate::penalty::Penalty,
+    data: &crate::dataset::Transitions,
+) -> Result<(), Error> {
+    use arrow::array::FixedSizeListArray;
+    let m = penalty.factor.dim();
+    let item = std::sync::Arc::new(Field::new("item", DataType::Float64, false));
+    let schema = std::sync::Arc::new(Schema::new(vec![
+        Field::new("episode", DataType::UInt32, false),
+        Field::new("step", DataType::UInt32, false),
+        Field::new(
+            "phi",
+            DataType::FixedSizeList(item.clone(), m as i32),
+            false,
+        ),
+    ]));
+    let (od, ad, n) = (data.obs_dim, data.act_dim, data.len());
+    let rows = crate::penalty::dataset::BATCH_ROWS;
+    let batches = (0..n).step_by(rows).map(|start| {
+        let end = (start + rows).min(n);
+        let phi = crate::penalty::dataset::features(
+            model,
+            penalty.rff.as_ref(),
+            &data.obs[start * od..end * od],
+            &data.action[start * ad..end * ad],
+            start as u64,
+        )?;
+        let values: Vec<f64> = (0..end - start)
+            .flat_map(|i| (0..m).map(move |j| (i, j)))
+            .map(|(i, j)| phi[(i, j)])
+            .collect();
+        let list = FixedSizeListArray::try_new(
+            item.clone(),
+            m as i32,
+            std::sync::Arc::new(Float64Array::from(values)),
+            None,
+        )
+        .map_err(|e| Error::Io(crate::io::Error::invalid(path, e.to_string())))?;
+        RecordBatch::try_new(
+            schema.clone(),
+            vec![
+                std::sync::Arc::new(UInt32Array::from(data.episode[start..end].to_vec())),
+                std::sync::Arc::new(UInt32Array::from(data.step[start..end].to_vec())),
+                std::sync::Arc::new(list),
+            ],
+        )
+        .map_err(|e| Error::Io(crate::io::Error::invalid(path, e.to_string())))
+    });
+    crate::io::parquet::write::<Error>(path, schema.clone(), &[], batches)
 }
 
 /// The penalty and its model from a penalty directory (a `penalty`

@@ -66,6 +66,7 @@ fn penalty_of_a_collected_dataset_is_cached_and_readable() {
         "runs/hopper-model",
         "--out",
         "runs/penalty",
+        "--export-features",
     ];
     let first = run_ok(dir, &args);
     assert_eq!(first["reused"], false);
@@ -74,6 +75,7 @@ fn penalty_of_a_collected_dataset_is_cached_and_readable() {
         "penalty.safetensors",
         "penalty.json",
         "penalty.parquet",
+        "features.parquet",
         "b_histogram.svg",
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
@@ -98,6 +100,36 @@ fn penalty_of_a_collected_dataset_is_cached_and_readable() {
         .arg(out.join("penalty.parquet"))
         .arg(dir.join("hopper.parquet"))
         .arg(n.to_string())
+        .output()
+        .unwrap();
+    assert!(
+        check.status.success(),
+        "{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
+
+    // numpy recomputes b from the exported φ alone: Σ = Σ φφᵀ + λI by a
+    // direct sum, b = α φᵀΣ⁻¹φ by a dense solve, against lvrep's b (from
+    // its Cholesky factor) to a relative 1e-8.
+    let check = std::process::Command::new(python())
+        .arg("-c")
+        .arg(
+            "import sys, numpy as np, pyarrow.parquet as pq\n\
+             f = pq.read_table(sys.argv[1]); b = pq.read_table(sys.argv[2])['b'].to_numpy()\n\
+             assert f.column_names == ['episode', 'step', 'phi'], f.column_names\n\
+             phi = np.array(f['phi'].to_pylist(), dtype=np.float64)\n\
+             lam, alpha = float(sys.argv[3]), float(sys.argv[4])\n\
+             assert phi.shape == (len(b), int(sys.argv[5])), phi.shape\n\
+             s = phi.T @ phi + lam * np.eye(phi.shape[1])\n\
+             want = alpha * np.einsum('ij,ij->i', phi, np.linalg.solve(s, phi.T).T)\n\
+             err = np.max(np.abs(want - b) / np.maximum(np.abs(want), 1e-300))\n\
+             assert err < 1e-8, err\n",
+        )
+        .arg(out.join("features.parquet"))
+        .arg(out.join("penalty.parquet"))
+        .arg(report["penalty"]["lambda"].to_string())
+        .arg(report["penalty"]["alpha"].to_string())
+        .arg(report["penalty"]["num_features"].to_string())
         .output()
         .unwrap();
     assert!(
