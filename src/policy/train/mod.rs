@@ -21,6 +21,7 @@ pub mod nets;
 #[cfg(test)]
 mod tests;
 
+use std::borrow::Cow;
 use std::time::Instant;
 
 use burn::optim::{AdamConfig, GradientsParams};
@@ -260,31 +261,31 @@ struct Batch {
     not_done: Tensor<2>,
 }
 
-/// Transitions in flat row-major arrays: the dataset's, or the model's
-/// rollouts (a ring buffer).
+/// Transitions in flat row-major arrays: the dataset's (borrowed, so the
+/// dataset is in memory once), or the model's rollouts (a ring buffer).
 #[derive(Default)]
-struct Table {
+struct Table<'a> {
     obs_dim: usize,
     act_dim: usize,
-    obs: Vec<f32>,
-    act: Vec<f32>,
-    reward: Vec<f32>,
-    next_obs: Vec<f32>,
-    not_done: Vec<f32>,
+    obs: Cow<'a, [f32]>,
+    act: Cow<'a, [f32]>,
+    reward: Cow<'a, [f32]>,
+    next_obs: Cow<'a, [f32]>,
+    not_done: Cow<'a, [f32]>,
     /// Ring capacity (0: unbounded) and the next slot to overwrite.
     cap: usize,
     head: usize,
 }
 
-impl Table {
-    fn of(data: &Transitions) -> Table {
+impl<'a> Table<'a> {
+    fn of(data: &'a Transitions) -> Table<'a> {
         Table {
             obs_dim: data.obs_dim,
             act_dim: data.act_dim,
-            obs: data.obs.clone(),
-            act: data.action.clone(),
-            reward: data.reward.clone(),
-            next_obs: data.next_obs.clone(),
+            obs: Cow::Borrowed(&data.obs),
+            act: Cow::Borrowed(&data.action),
+            reward: Cow::Borrowed(&data.reward),
+            next_obs: Cow::Borrowed(&data.next_obs),
             not_done: data
                 .terminated
                 .iter()
@@ -295,7 +296,7 @@ impl Table {
         }
     }
 
-    fn ring(obs_dim: usize, act_dim: usize, cap: usize) -> Table {
+    fn ring(obs_dim: usize, act_dim: usize, cap: usize) -> Table<'static> {
         Table {
             obs_dim,
             act_dim,
@@ -312,18 +313,18 @@ impl Table {
         let (od, ad) = (self.obs_dim, self.act_dim);
         if self.cap > 0 && self.len() == self.cap {
             let i = self.head;
-            self.obs[i * od..(i + 1) * od].copy_from_slice(obs);
-            self.act[i * ad..(i + 1) * ad].copy_from_slice(act);
-            self.reward[i] = reward;
-            self.next_obs[i * od..(i + 1) * od].copy_from_slice(next_obs);
-            self.not_done[i] = 1.0;
+            self.obs.to_mut()[i * od..(i + 1) * od].copy_from_slice(obs);
+            self.act.to_mut()[i * ad..(i + 1) * ad].copy_from_slice(act);
+            self.reward.to_mut()[i] = reward;
+            self.next_obs.to_mut()[i * od..(i + 1) * od].copy_from_slice(next_obs);
+            self.not_done.to_mut()[i] = 1.0;
             self.head = (i + 1) % self.cap;
         } else {
-            self.obs.extend_from_slice(obs);
-            self.act.extend_from_slice(act);
-            self.reward.push(reward);
-            self.next_obs.extend_from_slice(next_obs);
-            self.not_done.push(1.0);
+            self.obs.to_mut().extend_from_slice(obs);
+            self.act.to_mut().extend_from_slice(act);
+            self.reward.to_mut().push(reward);
+            self.next_obs.to_mut().extend_from_slice(next_obs);
+            self.not_done.to_mut().push(1.0);
         }
     }
 
@@ -345,8 +346,8 @@ impl Table {
 /// `real` rows from the dataset and the rest of `size` from the model
 /// buffer (all from the dataset while it is empty).
 fn batch(
-    real: &Table,
-    model: Option<&Table>,
+    real: &Table<'_>,
+    model: Option<&Table<'_>>,
     size: usize,
     real_rows: usize,
     rng: &mut ChaCha8Rng,
@@ -476,8 +477,8 @@ pub fn train(
 struct Trainer<'a> {
     config: &'a TrainConfig,
     frame: Frame,
-    real: Table,
-    model_buffer: Option<Table>,
+    real: Table<'a>,
+    model_buffer: Option<Table<'static>>,
     actor: ActorNet,
     batch_rng: ChaCha8Rng,
     noise_rng: ChaCha8Rng,
