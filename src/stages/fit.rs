@@ -15,7 +15,7 @@
 //! seed among them); the dataset enters as its file's hash or as the
 //! upstream stage's key, never as a path.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
@@ -25,14 +25,15 @@ use crate::model::{FitOutput, ModelConfig};
 /// The per-epoch report inside the stage output.
 pub const REPORT_FILE: &str = "fit.json";
 
-/// Where the dataset comes from, as a pipeline file says it.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(untagged)]
-pub enum DataRef {
-    /// A dataset file relative to the pipeline file.
-    Path(PathBuf),
-    /// The output of an upstream `ingest` stage.
-    Stage { stage: String },
+/// Where a dataset comes from: a dataset file, or an upstream `ingest`
+/// stage (its `dataset.parquet`).
+pub type DataRef = super::InputRef;
+
+impl DataRef {
+    /// The dataset file for a run of stage `stage`.
+    pub fn dataset(&self, ctx: &Context<'_>, stage: &str) -> Result<PathBuf, Error> {
+        self.locate(ctx, stage, Some(super::ingest::DATASET_FILE))
+    }
 }
 
 /// The stage's config, as written in a pipeline file.
@@ -115,39 +116,24 @@ impl Stage for FitStage {
     fn key_config(&self) -> serde_json::Value {
         serde_json::json!({
             "model": self.model,
-            "data": match self.data {
-                DataRef::Path(_) => "file",
-                DataRef::Stage { .. } => "upstream",
-            },
+            "data": self.data.key_word("file"),
         })
     }
 
     fn external_inputs(&self) -> Vec<PathBuf> {
-        match &self.data {
-            DataRef::Path(p) => vec![p.clone()],
-            DataRef::Stage { .. } => vec![],
-        }
+        self.data
+            .path()
+            .map(Path::to_path_buf)
+            .into_iter()
+            .collect()
     }
 
     fn upstream(&self) -> Vec<String> {
-        match &self.data {
-            DataRef::Stage { stage } => vec![stage.clone()],
-            DataRef::Path(_) => vec![],
-        }
+        self.data.upstream().map(String::from).into_iter().collect()
     }
 
     fn run(&self, ctx: &Context<'_>) -> Result<serde_json::Value, Error> {
-        let path = match &self.data {
-            DataRef::Stage { stage } => ctx
-                .upstream
-                .get(stage)
-                .ok_or_else(|| Error::Missing {
-                    stage: self.name.clone(),
-                    msg: format!("upstream stage `{stage}` has no output"),
-                })?
-                .join(super::ingest::DATASET_FILE),
-            DataRef::Path(p) => super::resolve(ctx.root, p),
-        };
+        let path = self.data.dataset(ctx, &self.name)?;
         let (meta, data) = crate::dataset::parquet::load(&path)?;
         let out = crate::model::fit(&data, &meta, &self.model, ctx.progress)?;
         out.model.save(ctx.out_dir)?;

@@ -126,6 +126,65 @@ pub fn parse_table<T: serde::de::DeserializeOwned>(
         })
 }
 
+/// An input of a stage as a pipeline file names it: a path (a file or a
+/// directory, relative to the pipeline file) or an upstream stage's output
+/// (`{ stage = "NAME" }`). Only the content enters the cache key, never
+/// the path.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(untagged)]
+pub enum InputRef {
+    Path(PathBuf),
+    Stage { stage: String },
+}
+
+impl InputRef {
+    /// The path it names, if it names one.
+    pub fn path(&self) -> Option<&Path> {
+        match self {
+            InputRef::Path(p) => Some(p),
+            InputRef::Stage { .. } => None,
+        }
+    }
+
+    /// The upstream stage it names, if it names one.
+    pub fn upstream(&self) -> Option<&str> {
+        match self {
+            InputRef::Stage { stage } => Some(stage),
+            InputRef::Path(_) => None,
+        }
+    }
+
+    /// What the key records of it: `path_word` (`file`, `directory`) or
+    /// `upstream`.
+    pub fn key_word(&self, path_word: &'static str) -> &'static str {
+        match self {
+            InputRef::Path(_) => path_word,
+            InputRef::Stage { .. } => "upstream",
+        }
+    }
+
+    /// Where it is for a run of stage `stage`: the path under the root, or
+    /// the upstream output directory (joined with `in_output`, the file the
+    /// upstream stage writes, when given).
+    pub fn locate(
+        &self,
+        ctx: &Context<'_>,
+        stage: &str,
+        in_output: Option<&str>,
+    ) -> Result<PathBuf, Error> {
+        match self {
+            InputRef::Path(p) => Ok(resolve(ctx.root, p)),
+            InputRef::Stage { stage: up } => {
+                let dir = ctx.upstream.get(up).ok_or_else(|| Error::Missing {
+                    stage: stage.to_string(),
+                    msg: format!("upstream stage `{up}` has no output"),
+                })?;
+                Ok(in_output.map_or_else(|| dir.clone(), |f| dir.join(f)))
+            }
+        }
+    }
+}
+
 /// A config path as given, or under `root` when relative.
 pub fn resolve(root: &Path, p: &Path) -> PathBuf {
     if p.is_absolute() {

@@ -40,15 +40,9 @@ pub const PLOT_FILE: &str = "b_histogram.svg";
 /// φ at every transition, with `export_features`.
 pub const FEATURES_FILE: &str = "features.parquet";
 
-/// Where the latent model comes from.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(untagged)]
-pub enum ModelRef {
-    /// A model directory (`model.json` + `model.safetensors`).
-    Path(PathBuf),
-    /// The output of an upstream `fit` stage.
-    Stage { stage: String },
-}
+/// Where the latent model comes from: a model directory (`model.json` +
+/// `model.safetensors`) or an upstream `fit` stage.
+pub type ModelRef = super::InputRef;
 
 /// The stage's config, as written in a pipeline file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -132,16 +126,6 @@ impl PenaltyStage {
             config: config.clone(),
         })
     }
-
-    fn upstream_dir(&self, ctx: &Context<'_>, stage: &str) -> Result<PathBuf, Error> {
-        ctx.upstream
-            .get(stage)
-            .cloned()
-            .ok_or_else(|| Error::Missing {
-                stage: self.name.clone(),
-                msg: format!("upstream stage `{stage}` has no output"),
-            })
-    }
 }
 
 impl Stage for PenaltyStage {
@@ -153,23 +137,20 @@ impl Stage for PenaltyStage {
         serde_json::json!({
             "penalty": self.config.penalty,
             "export_features": self.config.export_features,
-            "data": match self.config.data {
-                DataRef::Path(_) => "file",
-                DataRef::Stage { .. } => "upstream",
-            },
-            "model": match self.config.model {
-                ModelRef::Path(_) => "directory",
-                ModelRef::Stage { .. } => "upstream",
-            },
+            "data": self.config.data.key_word("file"),
+            "model": self.config.model.key_word("directory"),
         })
     }
 
     fn external_inputs(&self) -> Vec<PathBuf> {
-        let mut v = Vec::new();
-        if let DataRef::Path(p) = &self.config.data {
-            v.push(p.clone());
-        }
-        if let ModelRef::Path(d) = &self.config.model {
+        let mut v: Vec<PathBuf> = self
+            .config
+            .data
+            .path()
+            .map(Path::to_path_buf)
+            .into_iter()
+            .collect();
+        if let Some(d) = self.config.model.path() {
             v.push(d.join(CONFIG_FILE));
             v.push(d.join(WEIGHTS_FILE));
         }
@@ -177,27 +158,15 @@ impl Stage for PenaltyStage {
     }
 
     fn upstream(&self) -> Vec<String> {
-        let mut v = Vec::new();
-        if let DataRef::Stage { stage } = &self.config.data {
-            v.push(stage.clone());
-        }
-        if let ModelRef::Stage { stage } = &self.config.model {
-            v.push(stage.clone());
-        }
-        v
+        [&self.config.data, &self.config.model]
+            .iter()
+            .filter_map(|r| r.upstream().map(String::from))
+            .collect()
     }
 
     fn run(&self, ctx: &Context<'_>) -> Result<serde_json::Value, Error> {
-        let data_path = match &self.config.data {
-            DataRef::Stage { stage } => self
-                .upstream_dir(ctx, stage)?
-                .join(super::ingest::DATASET_FILE),
-            DataRef::Path(p) => super::resolve(ctx.root, p),
-        };
-        let model_dir = match &self.config.model {
-            ModelRef::Stage { stage } => self.upstream_dir(ctx, stage)?,
-            ModelRef::Path(p) => super::resolve(ctx.root, p),
-        };
+        let data_path = self.config.data.dataset(ctx, &self.name)?;
+        let model_dir = self.config.model.locate(ctx, &self.name, None)?;
         let (_, data) = crate::dataset::parquet::load(&data_path)?;
         let model = LatentModel::load(&model_dir)?;
         model.check_dims(&data_path.display().to_string(), data.obs_dim, data.act_dim)?;

@@ -38,15 +38,9 @@ pub const PLOT_FILE: &str = "learning_curve.svg";
 /// The best evaluated policy.
 pub const BEST_DIR: &str = "best";
 
-/// Where the penalty (and its model) comes from.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(untagged)]
-pub enum PenaltyRef {
-    /// A penalty directory (a `penalty` stage's output).
-    Path(PathBuf),
-    /// The output of an upstream `penalty` stage.
-    Stage { stage: String },
-}
+/// Where the penalty (and its model) comes from: a penalty directory or an
+/// upstream `penalty` stage.
+pub type PenaltyRef = super::InputRef;
 
 /// The stage's config, as written in a pipeline file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -118,26 +112,19 @@ impl TrainStage {
         })
     }
 
-    fn upstream_dir(&self, ctx: &Context<'_>, stage: &str) -> Result<PathBuf, Error> {
-        ctx.upstream
-            .get(stage)
-            .cloned()
-            .ok_or_else(|| Error::Missing {
-                stage: self.name.clone(),
-                msg: format!("upstream stage `{stage}` has no output"),
-            })
+    /// The penalty, when the algorithm reads one (`bc` does not).
+    fn penalty(&self) -> Option<&PenaltyRef> {
+        self.config
+            .penalty
+            .as_ref()
+            .filter(|_| self.config.train.algo != Algo::Bc)
     }
 
     /// The penalty directory, when the algorithm reads one.
     fn penalty_dir(&self, ctx: &Context<'_>) -> Result<Option<PathBuf>, Error> {
-        if self.config.train.algo == Algo::Bc {
-            return Ok(None);
-        }
-        Ok(match &self.config.penalty {
-            Some(PenaltyRef::Stage { stage }) => Some(self.upstream_dir(ctx, stage)?),
-            Some(PenaltyRef::Path(p)) => Some(super::resolve(ctx.root, p)),
-            None => None,
-        })
+        self.penalty()
+            .map(|p| p.locate(ctx, &self.name, None))
+            .transpose()
     }
 }
 
@@ -157,51 +144,38 @@ impl Stage for TrainStage {
     fn key_config(&self) -> serde_json::Value {
         serde_json::json!({
             "train": self.config.train,
-            "data": match self.config.data {
-                DataRef::Path(_) => "file",
-                DataRef::Stage { .. } => "upstream",
-            },
-            "penalty": match (&self.config.penalty, self.config.train.algo) {
-                (_, Algo::Bc) | (None, _) => "none",
-                (Some(PenaltyRef::Path(_)), _) => "directory",
-                (Some(PenaltyRef::Stage { .. }), _) => "upstream",
-            },
+            "data": self.config.data.key_word("file"),
+            "penalty": self.penalty().map_or("none", |p| p.key_word("directory")),
         })
     }
 
     fn external_inputs(&self) -> Vec<PathBuf> {
-        let mut v = Vec::new();
-        if let DataRef::Path(p) = &self.config.data {
-            v.push(p.clone());
-        }
-        if self.config.train.algo != Algo::Bc
-            && let Some(PenaltyRef::Path(d)) = &self.config.penalty
-        {
+        let mut v: Vec<PathBuf> = self
+            .config
+            .data
+            .path()
+            .map(Path::to_path_buf)
+            .into_iter()
+            .collect();
+        if let Some(d) = self.penalty().and_then(PenaltyRef::path) {
             v.extend(penalty_files(d));
         }
         v
     }
 
     fn upstream(&self) -> Vec<String> {
-        let mut v = Vec::new();
-        if let DataRef::Stage { stage } = &self.config.data {
-            v.push(stage.clone());
-        }
-        if self.config.train.algo != Algo::Bc
-            && let Some(PenaltyRef::Stage { stage }) = &self.config.penalty
-        {
-            v.push(stage.clone());
-        }
-        v
+        let penalty = self.penalty().and_then(PenaltyRef::upstream);
+        self.config
+            .data
+            .upstream()
+            .into_iter()
+            .chain(penalty)
+            .map(String::from)
+            .collect()
     }
 
     fn run(&self, ctx: &Context<'_>) -> Result<serde_json::Value, Error> {
-        let data_path = match &self.config.data {
-            DataRef::Stage { stage } => self
-                .upstream_dir(ctx, stage)?
-                .join(super::ingest::DATASET_FILE),
-            DataRef::Path(p) => super::resolve(ctx.root, p),
-        };
+        let data_path = self.config.data.dataset(ctx, &self.name)?;
         let (meta, data) = crate::dataset::parquet::load(&data_path)?;
         let loaded = match self.penalty_dir(ctx)? {
             Some(dir) => {

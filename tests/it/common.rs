@@ -109,3 +109,49 @@ pub fn assert_dataset_matches(dataset: &Path, expected: &Value) {
         assert_eq!(r.timestamp_ns, e["timestamp_ns"].as_i64(), "{ctx}");
     }
 }
+
+/// The latent model config of the collect → ingest → fit chain: small, for a test.
+pub const FIT: &str = "hidden = [32, 32]\nlatent_dim = 4\nepochs = 8\nbatch_size = 64\nlr = 3e-3\neval_samples = 1\nseed = 3\n";
+
+/// `lvrep collect` (30 random episodes of `env`) → `ingest` → `fit` in
+/// `dir`: `{name}.mcap`, `{name}.parquet`, `runs/{name}-model`.
+pub fn collect_ingest_fit(dir: &Path, env: &str, name: &str) {
+    run_ok(
+        dir,
+        &[
+            "collect",
+            "--env",
+            env,
+            "--policy",
+            "random",
+            "--episodes",
+            "30",
+            "--seed",
+            "1",
+            "--out",
+            &format!("{name}.mcap"),
+        ],
+    );
+    run_ok(
+        dir,
+        &[
+            "ingest",
+            &format!("{name}.mcap"),
+            "--out",
+            &format!("{name}.parquet"),
+        ],
+    );
+    std::fs::write(dir.join("fit.toml"), FIT).unwrap();
+    run_ok(
+        dir,
+        &[
+            "fit",
+            "--data",
+            &format!("{name}.parquet"),
+            "--config",
+            "fit.toml",
+            "--out",
+            &format!("runs/{name}-model"),
+        ],
+    );
+}

@@ -10,49 +10,6 @@ use std::path::Path;
 
 use common::*;
 
-const FIT: &str = "hidden = [32, 32]\nlatent_dim = 4\nepochs = 8\nbatch_size = 64\nlr = 3e-3\neval_samples = 1\nseed = 3\n";
-
-fn collect_ingest_fit(dir: &Path, env: &str, name: &str) {
-    run_ok(
-        dir,
-        &[
-            "collect",
-            "--env",
-            env,
-            "--policy",
-            "random",
-            "--episodes",
-            "30",
-            "--seed",
-            "1",
-            "--out",
-            &format!("{name}.mcap"),
-        ],
-    );
-    run_ok(
-        dir,
-        &[
-            "ingest",
-            &format!("{name}.mcap"),
-            "--out",
-            &format!("{name}.parquet"),
-        ],
-    );
-    std::fs::write(dir.join("fit.toml"), FIT).unwrap();
-    run_ok(
-        dir,
-        &[
-            "fit",
-            "--data",
-            &format!("{name}.parquet"),
-            "--config",
-            "fit.toml",
-            "--out",
-            &format!("runs/{name}-model"),
-        ],
-    );
-}
-
 #[test]
 fn penalty_of_a_collected_dataset_is_cached_and_readable() {
     let tmp = tempfile::tempdir().unwrap();

@@ -10,56 +10,22 @@ use std::path::Path;
 
 use common::*;
 
-const FIT: &str = "hidden = [32, 32]\nlatent_dim = 4\nepochs = 4\nbatch_size = 64\nlr = 3e-3\neval_samples = 1\nseed = 3\n";
 const PENALTY: &str = "num_features = 32\n";
 const TRAIN: &str = "steps = 60\nbatch_size = 64\nactor_hidden = [32]\ncritic_hidden = [32]\neval_every = 30\neval_episodes = 3\nlog_every = 10\nseed = 2\n";
 
 /// collect → ingest → fit → penalty for `env`, as files under `dir`.
 fn prepare(dir: &Path, env: &str, name: &str) {
-    run_ok(
-        dir,
-        &[
-            "collect",
-            "--env",
-            env,
-            "--policy",
-            "random",
-            "--episodes",
-            "30",
-            "--seed",
-            "1",
-            "--out",
-            &format!("{name}.mcap"),
-        ],
-    );
-    run_ok(
-        dir,
-        &[
-            "ingest",
-            &format!("{name}.mcap"),
-            "--out",
-            &format!("{name}.parquet"),
-        ],
-    );
-    std::fs::write(dir.join("fit.toml"), FIT).unwrap();
+    collect_ingest_fit(dir, env, name);
     std::fs::write(dir.join("penalty.toml"), PENALTY).unwrap();
     std::fs::write(dir.join("train.toml"), TRAIN).unwrap();
-    let data = format!("{name}.parquet");
-    let model = format!("runs/{name}-model");
-    run_ok(
-        dir,
-        &[
-            "fit", "--data", &data, "--config", "fit.toml", "--out", &model,
-        ],
-    );
     run_ok(
         dir,
         &[
             "penalty",
             "--data",
-            &data,
+            &format!("{name}.parquet"),
             "--model",
-            &model,
+            &format!("runs/{name}-model"),
             "--config",
             "penalty.toml",
             "--out",
