@@ -176,6 +176,8 @@ fn main() {
     let report = json!({
         "what": "LV-Rep learning throughput on CPU against PyTorch and numpy, same machine, same run, same thread count",
         "threads": threads,
+        "lvrep_learner_threads": 1,
+        "method": "both sides get the same threads; lvrep's fit and train compute the networks on one of them (model::on_one_thread, measured faster than two at these sizes), torch uses all; Σ: both use all",
         "steps_per_measurement": steps,
         "peer": { "torch": peer["torch_version"], "numpy": peer["numpy_version"] },
         "elbo_steps_per_s": { "lvrep": elbo, "torch": torch_elbo, "ratio": ratio(elbo, torch_elbo), "aim": 1.0 },

@@ -234,8 +234,18 @@ fn check_inputs(data: &Transitions, meta: &DatasetMeta, config: &ModelConfig) ->
 }
 
 /// Fits a latent model on `data` (described by `meta`) as `config` says,
-/// reporting each epoch's terms to `progress`.
+/// reporting each epoch's terms to `progress`. The networks train on one
+/// thread ([`super::on_one_thread`]).
 pub fn fit(
+    data: &Transitions,
+    meta: &DatasetMeta,
+    config: &ModelConfig,
+    progress: &dyn Progress,
+) -> Result<FitOutput> {
+    super::on_one_thread(|| fit_on_this_thread(data, meta, config, progress))
+}
+
+fn fit_on_this_thread(
     data: &Transitions,
     meta: &DatasetMeta,
     config: &ModelConfig,

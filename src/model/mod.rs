@@ -138,6 +138,20 @@ pub fn inference_device() -> Device {
     }
 }
 
+/// Runs `f` on a rayon pool of one thread, so every tensor operation inside
+/// (burn's `flex` backend parallelises over the current rayon pool) runs on
+/// one core. At the sizes of LV-Rep's networks this is faster than two
+/// threads (`reports/bench/learn.json`: waking the second thread for each
+/// small GEMM costs more than it saves), and the result's bits then do not
+/// depend on the machine's thread count. Falls back to the current pool if
+/// a pool cannot be built.
+pub fn on_one_thread<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+    match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
+        Ok(pool) => pool.install(f),
+        Err(_) => f(),
+    }
+}
+
 /// Rows per forward pass when a caller hands in more (bounds memory).
 const CHUNK_ROWS: usize = 4096;
 

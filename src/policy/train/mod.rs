@@ -66,6 +66,9 @@ pub enum Error {
         what: &'static str,
         value: f64,
     },
+    /// A thread pool could not be built.
+    #[error("thread pool: {0}")]
+    Threads(String),
     #[error("interrupted")]
     Interrupted,
 }
@@ -76,7 +79,7 @@ impl Error {
             Error::Config(_) | Error::Inputs(_) | Error::Diverged { .. } => true,
             Error::Model(e) => e.is_bad_input(),
             Error::Sim(e) => e.is_bad_input(),
-            Error::Interrupted => false,
+            Error::Threads(_) | Error::Interrupted => false,
         }
     }
 }
@@ -407,11 +410,23 @@ impl Window {
     }
 }
 
-/// Trains a policy on `inputs` by `config`.
+/// Trains a policy on `inputs` by `config`. The networks train on one
+/// thread ([`crate::model::on_one_thread`]); evaluations in MuJoCo run their
+/// episodes on as many threads as the caller's rayon pool has.
 pub fn train(
     inputs: &Inputs<'_>,
     config: &TrainConfig,
     progress: &dyn Progress,
+) -> Result<TrainOutput> {
+    let eval_threads = rayon::current_num_threads();
+    crate::model::on_one_thread(|| train_on_this_thread(inputs, config, progress, eval_threads))
+}
+
+fn train_on_this_thread(
+    inputs: &Inputs<'_>,
+    config: &TrainConfig,
+    progress: &dyn Progress,
+    eval_threads: usize,
 ) -> Result<TrainOutput> {
     config.validate()?;
     let data = inputs.data;
@@ -457,6 +472,7 @@ pub fn train(
         noise_rng: rng(config.seed, stream::NOISE),
         device,
         env,
+        eval_threads,
     };
     let started = Instant::now();
     let task = progress.task(
@@ -484,6 +500,8 @@ struct Trainer<'a> {
     noise_rng: ChaCha8Rng,
     device: Device,
     env: Option<EnvId>,
+    /// Threads for the evaluation episodes.
+    eval_threads: usize,
 }
 
 impl Trainer<'_> {
@@ -516,7 +534,11 @@ impl Trainer<'_> {
             episodes: self.config.eval_episodes,
             seed: self.config.seed,
         };
-        let r = evaluate(&spec, &policy, &NoProgress)?;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(self.eval_threads)
+            .build()
+            .map_err(|e| Error::Threads(e.to_string()))?;
+        let r = pool.install(|| evaluate(&spec, &policy, &NoProgress))?;
         Ok(Some(EvalPoint {
             return_mean: r.ret.mean,
             return_std: r.ret.std,
