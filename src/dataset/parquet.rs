@@ -41,9 +41,11 @@ pub fn load(path: &Path) -> Result<(DatasetMeta, Transitions)> {
             }
         }
     };
+    // Batch by batch: the Arrow copy of one row group at a time, never of
+    // the whole file beside the transitions.
     let mut t = Transitions::with_capacity(meta.obs_dim, meta.act_dim, file.rows);
-    for batch in &file.batches {
-        t.extend_from_batch(batch)
+    for batch in file.batches() {
+        t.extend_from_batch(&batch?)
             .map_err(|e| Error::input(path, e))?;
     }
     Ok((meta, t))

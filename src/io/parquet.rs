@@ -115,12 +115,25 @@ pub fn write<E: From<Error>>(
     Ok(())
 }
 
-/// A whole Parquet file read back.
+/// A Parquet file opened for reading: its schema, key-value metadata and
+/// row count, and its record batches, read one at a time
+/// ([`ParquetFile::batches`]), so a reader never holds the file twice.
 pub struct ParquetFile {
     pub schema: SchemaRef,
     pub metadata: HashMap<String, String>,
-    pub batches: Vec<RecordBatch>,
     pub rows: usize,
+    path: std::path::PathBuf,
+    reader: parquet::arrow::arrow_reader::ParquetRecordBatchReader,
+}
+
+impl ParquetFile {
+    /// The record batches in file order (one row group's worth each).
+    pub fn batches(self) -> impl Iterator<Item = Result<RecordBatch>> {
+        let path = self.path;
+        self.reader.map(move |b| {
+            b.map_err(|e| Error::invalid(&path, format!("corrupt Parquet data: {e}")))
+        })
+    }
 }
 
 /// Reads the key-value metadata only (the footer).
@@ -140,20 +153,18 @@ pub fn read_metadata(path: &Path) -> Result<(SchemaRef, HashMap<String, String>,
     Ok((builder.schema().clone(), kv, md.num_rows() as usize))
 }
 
-/// Reads every row group of the file.
+/// Opens the file for reading its row groups in order.
 pub fn read(path: &Path) -> Result<ParquetFile> {
     let (schema, metadata, rows) = read_metadata(path)?;
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
     let reader = ParquetRecordBatchReaderBuilder::try_new(file)
         .and_then(|b| b.with_batch_size(ROW_GROUP_ROWS).build())
         .map_err(|e| Error::invalid(path, format!("not a readable Parquet file: {e}")))?;
-    let batches = reader
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| Error::invalid(path, format!("corrupt Parquet data: {e}")))?;
     Ok(ParquetFile {
         schema,
         metadata,
-        batches,
         rows,
+        path: path.to_path_buf(),
+        reader,
     })
 }
