@@ -181,7 +181,12 @@ pub(crate) fn split(
 }
 
 /// The rows `rows` of `data` as a normalised [`Batch`] on `device`.
-fn gather(data: &Transitions, rows: &[usize], stats: &Normaliser, device: &Device) -> Batch {
+pub(crate) fn gather(
+    data: &Transitions,
+    rows: &[usize],
+    stats: &Normaliser,
+    device: &Device,
+) -> Batch {
     let (od, ad) = (data.obs_dim, data.act_dim);
     let n = rows.len();
     let mut obs_act = Vec::with_capacity(n * (od + ad));

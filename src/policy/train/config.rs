@@ -89,6 +89,16 @@ pub struct TrainConfig {
     pub eval_episodes: u64,
     /// Gradient steps between learning-curve rows of the losses. Default 1000.
     pub log_every: u64,
+    /// ELBO steps of the latent model per SAC step (the paper's
+    /// `feature-updates-per-step`, tuned in {1, 3, 5, 10, 20} there); φ is
+    /// then read from a target latent network. Default 0: the fitted model
+    /// stays as it is (Algorithm 2 fixes it before the penalty).
+    pub feature_updates_per_step: usize,
+    /// Polyak rate of the target latent network. Default 0.005 (the paper's).
+    pub latent_tau: f64,
+    /// With feature updates: SAC steps between recomputations of Σ (and so
+    /// b) from the target network's φ over the dataset. Default 1000.
+    pub penalty_refresh_every: u64,
     /// The run's seed (weights, batches, noise, evaluation episodes). Default 0.
     pub seed: u64,
 }
@@ -118,6 +128,9 @@ impl Default for TrainConfig {
             eval_every: 5000,
             eval_episodes: 10,
             log_every: 1000,
+            feature_updates_per_step: 0,
+            latent_tau: 0.005,
+            penalty_refresh_every: 1000,
             seed: 0,
         }
     }
@@ -146,6 +159,7 @@ impl TrainConfig {
         for (name, v) in [
             ("gamma", self.gamma),
             ("tau", self.tau),
+            ("latent_tau", self.latent_tau),
             ("real_ratio", self.real_ratio),
         ] {
             if !(0.0..=1.0).contains(&v) {
@@ -173,6 +187,9 @@ impl TrainConfig {
                 "`rollout_horizon`, `rollout_batch`, `rollout_every` and `model_buffer` must be at least 1"
                     .into(),
             );
+        }
+        if self.penalty_refresh_every == 0 {
+            return bad("`penalty_refresh_every` must be at least 1".into());
         }
         if self.eval_episodes == 0 {
             return bad("`eval_episodes` must be at least 1".into());

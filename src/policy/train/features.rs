@@ -136,6 +136,12 @@ impl FeatureMap {
         })
     }
 
+    /// Replaces the latent model's networks (a target network kept by
+    /// [`super::latent::LatentTrainer`]), frozen.
+    pub fn set_networks(&mut self, net: crate::model::net::Networks) {
+        self.net = net.to_device(&self.device).no_grad();
+    }
+
     /// m, the size of φ.
     pub fn dim(&self) -> usize {
         self.m

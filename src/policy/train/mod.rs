@@ -16,6 +16,7 @@
 
 pub mod config;
 pub mod features;
+pub mod latent;
 pub mod nets;
 
 #[cfg(test)]
@@ -119,6 +120,8 @@ pub struct CurveRow {
     pub q_mean: Option<f64>,
     pub b_data: Option<f64>,
     pub b_policy: Option<f64>,
+    /// With `feature_updates_per_step` > 0: the latent model's mean ELBO.
+    pub latent_elbo: Option<f64>,
     pub eval: Option<EvalPoint>,
 }
 
@@ -149,6 +152,7 @@ mod stream {
     pub const NOISE: u64 = 3;
     pub const ROLLOUT: u64 = 4;
     pub const CRITIC_INIT: u64 = 5;
+    pub const LATENT: u64 = 6;
 }
 
 fn rng(seed: u64, stream: u64) -> ChaCha8Rng {
@@ -391,18 +395,18 @@ fn adam() -> AdamConfig {
 #[derive(Default)]
 struct Window {
     n: f64,
-    sums: [f64; 6],
+    sums: [f64; 7],
 }
 
 impl Window {
-    fn add(&mut self, v: [f64; 6]) {
+    fn add(&mut self, v: [f64; 7]) {
         self.n += 1.0;
         for (s, x) in self.sums.iter_mut().zip(v) {
             *s += x;
         }
     }
 
-    fn take(&mut self) -> [f64; 6] {
+    fn take(&mut self) -> [f64; 7] {
         let n = self.n.max(1.0);
         let out = self.sums.map(|s| s / n);
         *self = Window::default();
@@ -483,7 +487,10 @@ fn train_on_this_thread(
         Some(config.steps),
     );
     let out = match fmap {
-        Some(f) => t.sac(&f, inputs.lvrep.map(|(m, _)| m), &*task, started),
+        Some(f) => {
+            let (model, penalty) = inputs.lvrep.expect("lvrep_sac has a model and a penalty");
+            t.sac(f, model, penalty, data, &*task, started)
+        }
         None => t.bc(&*task, started),
     };
     task.finish();
@@ -591,13 +598,18 @@ impl Trainer<'_> {
             q_mean: some(v[3]),
             b_data: some(v[4]),
             b_policy: some(v[5]),
+            latent_elbo: v[6].is_finite().then_some(v[6]),
             eval,
         };
         let mut msg = if sac {
             format!(
                 "step {s}: critic {:.4} actor {:.3} α {:.3} Q {:.2} b(data) {:.4} b(π) {:.4}",
                 v[0], v[1], v[2], v[3], v[4], v[5]
-            )
+            ) + &(if v[6].is_finite() {
+                format!(" elbo {:.3}", v[6])
+            } else {
+                String::new()
+            })
         } else {
             format!("step {s}: bc loss {:.5}", v[0])
         };
@@ -657,7 +669,7 @@ impl Trainer<'_> {
             let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
             let l = scalar(loss.detach())?;
             self.actor = opt.step(c.actor_lr, self.actor.clone(), grads);
-            window.add([l, 0.0, 0.0, 0.0, 0.0, 0.0]);
+            window.add([l, 0.0, 0.0, 0.0, 0.0, 0.0, f64::NAN]);
             self.after_step(s, &mut window, false, &mut curve, &mut best, task, started)?;
         }
         self.finish(curve, best, started)
@@ -675,8 +687,10 @@ impl Trainer<'_> {
 
     fn sac(
         &mut self,
-        f: &FeatureMap,
-        model: Option<&LatentModel>,
+        mut f: FeatureMap,
+        model: &LatentModel,
+        penalty: &Penalty,
+        data: &Transitions,
         task: &dyn crate::progress::Task,
         started: Instant,
     ) -> Result<TrainOutput> {
@@ -691,12 +705,14 @@ impl Trainer<'_> {
         let target_entropy = c.target_entropy.unwrap_or(-(ad as f64));
         let bootstrap = c.pessimism == Pessimism::PenalisedBootstrap;
         let beta = c.penalty_weight;
-        let rollouts = (c.pessimism == Pessimism::ModelRollouts)
-            .then(|| model.expect("lvrep_sac has a model"));
-        if rollouts.is_some() {
+        let rollouts = c.pessimism == Pessimism::ModelRollouts;
+        if rollouts {
             self.model_buffer = Some(Table::ring(self.real.obs_dim, ad, c.model_buffer));
         }
         let mut rollout_rng = rng(c.seed, stream::ROLLOUT);
+        let mut latent = (c.feature_updates_per_step > 0)
+            .then(|| latent::LatentTrainer::new(model, rng(c.seed, stream::LATENT), &self.device));
+        let mut current = penalty.clone();
         let real_rows =
             ((c.batch_size as f64 * c.real_ratio).round() as usize).clamp(0, c.batch_size);
         let (mut curve, mut best, mut window) = (Vec::new(), None, Window::default());
@@ -704,10 +720,23 @@ impl Trainer<'_> {
             if interrupted() {
                 return Err(Error::Interrupted);
             }
-            if let Some(m) = rollouts
-                && (s - 1) % c.rollout_every == 0
-            {
-                self.rollout(f, m, &mut rollout_rng)?;
+            let mut latent_elbo = f64::NAN;
+            if let Some(l) = latent.as_mut() {
+                latent_elbo =
+                    l.update(data, c.feature_updates_per_step, c.batch_size, c.latent_tau)?;
+                if s.is_multiple_of(c.penalty_refresh_every) {
+                    let m = l.target_model();
+                    current = latent::refresh_penalty(&m, &current, &data.obs, &data.action)?;
+                    f = FeatureMap::new(&m, &current, &self.device)?;
+                } else {
+                    f.set_networks(l.target());
+                }
+            }
+            if rollouts && (s - 1) % c.rollout_every == 0 {
+                match latent.as_ref() {
+                    Some(l) => self.rollout(&f, &l.target_model(), &mut rollout_rng)?,
+                    None => self.rollout(&f, model, &mut rollout_rng)?,
+                }
             }
             let b = batch(
                 &self.real,
@@ -723,10 +752,10 @@ impl Trainer<'_> {
             let eps = self.noise(c.batch_size, ad);
             let next = self.actor.sample(self.frame.norm(b.next_obs.clone()), eps);
             let (next_a, next_logp) = (next.action.detach(), next.log_prob.detach());
-            let (phi_n, r_n) = self.phi(f, b.next_obs, self.frame.raw(next_a));
+            let (phi_n, r_n) = self.phi(&f, b.next_obs, self.frame.raw(next_a));
             let (phi_n, r_n) = (phi_n.detach(), r_n.detach());
             let mut v = target.min(phi_n.clone(), r_n) - alpha.clone() * next_logp;
-            let (phi, r_hat) = self.phi(f, b.obs.clone(), b.act);
+            let (phi, r_hat) = self.phi(&f, b.obs.clone(), b.act);
             let (phi, r_hat) = (phi.detach(), r_hat.detach());
             let b_data = f.penalty(phi.clone()).detach();
             let mut reward = b.reward;
@@ -747,7 +776,7 @@ impl Trainer<'_> {
             // Actor.
             let eps = self.noise(c.batch_size, ad);
             let draw = self.actor.sample(self.frame.norm(b.obs.clone()), eps);
-            let (phi_pi, r_pi) = self.phi(f, b.obs, self.frame.raw(draw.action));
+            let (phi_pi, r_pi) = self.phi(&f, b.obs, self.frame.raw(draw.action));
             let frozen = critics.frozen();
             let b_pi = f.penalty(phi_pi.clone());
             let mut actor_loss = alpha * draw.log_prob.clone() - frozen.min(phi_pi, r_pi);
@@ -776,6 +805,7 @@ impl Trainer<'_> {
                 q_mean,
                 scalar(b_data.mean())?,
                 scalar(b_pi.detach().mean())?,
+                latent_elbo,
             ]);
             self.after_step(s, &mut window, true, &mut curve, &mut best, task, started)?;
         }

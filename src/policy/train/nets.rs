@@ -20,6 +20,7 @@ use crate::policy::actor::{LOG_STD_MAX, LOG_STD_MIN};
 use crate::policy::format::{self, Tensors};
 
 use super::Result;
+use super::latent::{lerp_linear, lerp_mlp};
 
 /// π(a|s): `trunk` (ReLU after every layer), then the `mean` and `log_std`
 /// heads, on normalised observations; the action is tanh(u) scaled to the box.
@@ -175,37 +176,15 @@ impl Critics {
     /// Polyak averaging: τ·online + (1 − τ)·self, frozen.
     pub fn soft_update(self, online: &Critics, tau: f64) -> Critics {
         let q = |t: QNet, o: &QNet| QNet {
-            reward: lerp(t.reward, &o.reward, tau),
-            linear: lerp(t.linear, &o.linear, tau),
-            mlp: Mlp {
-                layers: t
-                    .mlp
-                    .layers
-                    .into_iter()
-                    .zip(&o.mlp.layers)
-                    .map(|(t, o)| lerp(t, o, tau))
-                    .collect(),
-            },
+            reward: lerp_linear(t.reward, &o.reward, tau),
+            linear: lerp_linear(t.linear, &o.linear, tau),
+            mlp: lerp_mlp(t.mlp, &o.mlp, tau),
         };
         Critics {
             q1: q(self.q1, &online.q1),
             q2: q(self.q2, &online.q2),
         }
         .no_grad()
-    }
-}
-
-fn lerp(target: Linear, online: &Linear, tau: f64) -> Linear {
-    // Detached: a parameter must be a leaf of the graph.
-    fn mix<const D: usize>(t: Tensor<D>, o: Tensor<D>, tau: f64) -> Tensor<D> {
-        (t * (1.0 - tau) + o * tau).detach()
-    }
-    Linear {
-        weight: Param::from_tensor(mix(target.weight.val(), online.weight.val(), tau)),
-        bias: match (target.bias, &online.bias) {
-            (Some(t), Some(o)) => Some(Param::from_tensor(mix(t.val(), o.val(), tau))),
-            _ => None,
-        },
     }
 }
 

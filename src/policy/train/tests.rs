@@ -254,12 +254,18 @@ fn the_same_seed_gives_the_same_policy_bits() {
         meta: &meta,
         lvrep: Some((&model, &penalty)),
     };
-    for (algo, p) in [
-        (Algo::Bc, Pessimism::PenalisedBootstrap),
-        (Algo::LvrepSac, Pessimism::PenalisedBootstrap),
-        (Algo::LvrepSac, Pessimism::ModelRollouts),
+    for (algo, p, k) in [
+        (Algo::Bc, Pessimism::PenalisedBootstrap, 0),
+        (Algo::LvrepSac, Pessimism::PenalisedBootstrap, 0),
+        (Algo::LvrepSac, Pessimism::ModelRollouts, 0),
+        (Algo::LvrepSac, Pessimism::ModelRollouts, 2),
     ] {
-        let run = |seed| train(&inputs, &tiny_config(algo, p, seed), &NoProgress).unwrap();
+        let config = |seed| TrainConfig {
+            feature_updates_per_step: k,
+            penalty_refresh_every: 5,
+            ..tiny_config(algo, p, seed)
+        };
+        let run = |seed| train(&inputs, &config(seed), &NoProgress).unwrap();
         let (a, b, c) = (run(3), run(3), run(4));
         assert_eq!(bits(&a.last), bits(&b.last), "{algo:?} {p:?}");
         assert_ne!(bits(&a.last), bits(&c.last), "{algo:?} {p:?}");
@@ -272,6 +278,13 @@ fn the_same_seed_gives_the_same_policy_bits() {
         if algo == Algo::LvrepSac {
             assert!(a.curve.iter().all(|r| r.b_data.is_some_and(|b| b >= 0.0)));
         }
+        assert_eq!(
+            a.curve
+                .iter()
+                .all(|r| r.latent_elbo.is_some_and(f64::is_finite)),
+            k > 0,
+            "the latent ELBO is logged exactly when the model trains"
+        );
     }
 }
 
@@ -299,4 +312,20 @@ fn sac_without_a_penalty_and_a_mismatched_penalty_are_refused() {
             .contains("was not built for this categorical model"),
         "{e}"
     );
+}
+
+/// Σ recomputed from an unchanged model is the penalty's own Σ, bit for bit
+/// (same features, same chunks, same order); a moved target network gives
+/// another.
+#[test]
+fn refreshing_the_penalty_from_the_same_model_changes_nothing() {
+    let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::MonteCarlo);
+    let again = latent::refresh_penalty(&model, &penalty, &data.obs, &data.action).unwrap();
+    assert_eq!(again, penalty);
+    let mut t = latent::LatentTrainer::new(&model, ChaCha8Rng::seed_from_u64(1), &cpu().autodiff());
+    t.update(&data, 3, 32, 0.5).unwrap();
+    let moved =
+        latent::refresh_penalty(&t.target_model(), &penalty, &data.obs, &data.action).unwrap();
+    assert_ne!(moved.factor, penalty.factor);
+    assert_eq!(moved.rff, penalty.rff);
 }
