@@ -1,6 +1,7 @@
 //! The README's main job, `lvrep run pipelines/quickstart.toml`, end to
 //! end on the shipped Hopper log (in a copy of the project): every stage
-//! runs, the LV-Rep policy's D4RL score is above both the random policy's
+//! runs, the latent model's ELBO rises and its validation error beats the
+//! trivial baselines, the LV-Rep policy's D4RL score is above both the random policy's
 //! and the behaviour-cloning baseline's, the report shows the scores, the
 //! learning curves and the penalty histogram, and a second run reuses
 //! every stage.
@@ -61,6 +62,37 @@ fn quickstart_trains_a_policy_better_than_random_and_bc_then_reuses_everything()
         assert!(names.contains(&want), "stage {want} missing from {names:?}");
     }
     assert!(stages.iter().all(|s| s["reused"] == false));
+
+    // The latent model on the collected log: the ELBO rises over the
+    // epochs, and the validation next-state error beats both trivial
+    // baselines (s' = s and s' = s + the mean step).
+    let model_key = stages.iter().find(|s| s["name"] == "model").unwrap()["key"]
+        .as_str()
+        .unwrap();
+    let fit = read_json(&dir.join(".lvrep/cache").join(model_key).join("fit.json"));
+    let elbo: Vec<f64> = fit["epochs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["train"]["elbo"].as_f64().unwrap())
+        .collect();
+    assert!(
+        elbo.last().unwrap() > &(elbo[0] + 1.0),
+        "the ELBO must rise: {elbo:?}"
+    );
+    let best = &fit["epochs"][fit["best_epoch"].as_u64().unwrap() as usize - 1];
+    let mse = best["val"]["next_obs_mse"].as_f64().unwrap();
+    let base = &fit["baselines"];
+    let floor = base["same_obs_mse"]
+        .as_f64()
+        .unwrap()
+        .min(base["mean_delta_mse"].as_f64().unwrap());
+    eprintln!(
+        "fit: elbo {:.2} -> {:.2}, val next-state mse {mse:.4} (baselines {base})",
+        elbo[0],
+        elbo.last().unwrap()
+    );
+    assert!(mse < floor, "val mse {mse} must beat the baselines {base}");
 
     let metrics = read_json(&dir.join("reports/quickstart/metrics.json"));
     let score = |stage: &str| {
