@@ -56,7 +56,8 @@ pub struct FeatureMap {
     device: Device,
 }
 
-fn row(values: Vec<f32>, device: &Device) -> Tensor<2> {
+/// A `[1, n]` tensor of `values`.
+pub(super) fn row(values: Vec<f32>, device: &Device) -> Tensor<2> {
     let n = values.len();
     elbo::matrix(values, 1, n, device)
 }

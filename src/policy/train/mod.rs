@@ -219,10 +219,7 @@ impl Frame {
         config.env = env.map(|e| e.to_string());
         config.obs_mean = stats.obs_mean;
         config.obs_std = stats.obs_std;
-        let row = |v: Vec<f32>| {
-            let n = v.len();
-            matrix(v, 1, n, device)
-        };
+        let row = |v| features::row(v, device);
         let half = config
             .action_low
             .iter()
