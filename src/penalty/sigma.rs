@@ -429,31 +429,4 @@ mod tests {
         let e = acc.finish(1.0).unwrap_err();
         assert!(e.to_string().contains("Σ[0, 0] is inf"), "{e}");
     }
-
-    /// Σ accumulation for 1M rows × m = 256 (float64), in batches of 65 536
-    /// rows (one batch reused; drawing it is not timed), three rounds. Run
-    /// with `--ignored --nocapture`; the lvrep crate itself is built at
-    /// opt-level 0 in the test profile, so pass
-    /// `--config 'profile.dev.package.lvrep.opt-level=3'` for a number that
-    /// means something (faer's generic kernels are instantiated here).
-    #[test]
-    #[ignore]
-    fn time_sigma_1m_by_256() {
-        let (n, m, batch) = (1 << 20, 256, 65_536);
-        let phi = random_phi(batch, m, 8);
-        for round in 0..3 {
-            let start = std::time::Instant::now();
-            let mut acc = Accumulator::new(m);
-            for _ in 0..n / batch {
-                acc.add(phi.as_ref()).unwrap();
-            }
-            let g = acc.gram();
-            let secs = start.elapsed().as_secs_f64();
-            eprintln!(
-                "round {round}: Σ of {n} rows × m = {m}: {secs:.3} s on {} threads",
-                rayon::current_num_threads(),
-            );
-            assert!(g[(0, 0)] > 0.0);
-        }
-    }
 }
