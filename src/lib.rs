@@ -18,3 +18,10 @@ pub mod stages;
 
 /// The lvrep version recorded in datasets and cache keys.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// mimalloc instead of glibc's allocator, for the binary, the tests and the
+/// benchmarks alike: decoding and writing run on different threads, and
+/// glibc's arena locks (a block freed by another thread than the one that
+/// allocated it) cost a fifth of an ingest's time in futex waits.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
