@@ -101,14 +101,39 @@ pub fn build(
         "evaluate" => Ok(Box::new(evaluate::EvaluateStage::from_toml(
             name, table, env.seed,
         )?)),
-        "fit" => Ok(Box::new(fit::FitStage::from_toml(name, table)?)),
-        "penalty" => Ok(Box::new(penalty::PenaltyStage::from_toml(name, table)?)),
-        "train" => Ok(Box::new(train::TrainStage::from_toml(name, table)?)),
+        "fit" => Ok(Box::new(fit::FitStage::from_toml(
+            name,
+            &with_root_seed(table, "model", env.seed),
+        )?)),
+        "penalty" => Ok(Box::new(penalty::PenaltyStage::from_toml(
+            name,
+            &with_root_seed(table, "penalty", env.seed),
+        )?)),
+        "train" => Ok(Box::new(train::TrainStage::from_toml(
+            name,
+            &with_root_seed(table, "train", env.seed),
+        )?)),
         other => Err(Error::Config {
             stage: name.to_string(),
             msg: format!("unknown stage kind `{other}` (ingest, fit, penalty, train, evaluate)"),
         }),
     }
+}
+
+/// The stage table with `seed` of its `sub` table (`[stages.NAME.model]`,
+/// …) set to the pipeline's root seed when the file leaves it out, so one
+/// `[pipeline] seed` reseeds every stage that draws random numbers. A `sub`
+/// that is not a table is left for the config parser to refuse.
+fn with_root_seed(table: &toml::Table, sub: &str, seed: u64) -> toml::Table {
+    let mut t = table.clone();
+    let entry = t
+        .entry(sub.to_string())
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    if let toml::Value::Table(s) = entry {
+        s.entry("seed".to_string())
+            .or_insert(toml::Value::Integer(seed as i64));
+    }
+    t
 }
 
 /// A stage's `[stages.NAME]` table as its config type (unknown keys are
@@ -201,4 +226,40 @@ pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), Err
         msg: format!("cannot encode JSON: {e}"),
     })?;
     std::fs::write(path, text).map_err(|e| Error::Io(crate::io::Error::io(path, e)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::StageEnv;
+
+    fn key(kind: &str, toml_text: &str, seed: u64) -> serde_json::Value {
+        let table: toml::Table = toml::from_str(toml_text).unwrap();
+        let env = StageEnv {
+            root: PathBuf::from("."),
+            seed,
+        };
+        build(kind, "s", &table, &env).unwrap().key_config()
+    }
+
+    /// The pipeline's seed reaches every stage that draws random numbers
+    /// unless the stage names its own.
+    #[test]
+    fn the_root_seed_seeds_fit_penalty_and_train() {
+        let fit = key("fit", "data = \"d.parquet\"\n", 7);
+        assert_eq!(fit["model"]["seed"], 7);
+        let fit = key("fit", "data = \"d.parquet\"\n[model]\nseed = 3\n", 7);
+        assert_eq!(fit["model"]["seed"], 3);
+        let p = key("penalty", "data = \"d.parquet\"\nmodel = \"m\"\n", 9);
+        assert_eq!(p["penalty"]["seed"], 9);
+        let t = key(
+            "train",
+            "data = \"d.parquet\"\npenalty = \"p\"\n[train]\nsteps = 5\n",
+            11,
+        );
+        assert_eq!(
+            (t["train"]["seed"].clone(), t["train"]["steps"].clone()),
+            (11.into(), 5.into())
+        );
+    }
 }
