@@ -1,6 +1,9 @@
 //! JSON message bytes to [`Value`], deserialised in one pass (no
 //! intermediate `serde_json::Value`): arrays of numbers become
-//! [`Value::Floats`] directly.
+//! [`Value::Floats`] directly. [`Cursor`] is a strict lexer for the flat
+//! messages of the common case (fields of numbers, number arrays and bools),
+//! a fast path whose callers fall back to [`decode`] whenever it returns
+//! `None`.
 
 use std::fmt;
 
@@ -81,6 +84,160 @@ impl<'de> Visitor<'de> for ValueVisitor {
             fields.push((k, v));
         }
         Ok(Value::Struct(fields))
+    }
+}
+
+/// A cursor over one JSON document for a fast path: it accepts only what
+/// JSON accepts (RFC 8259 numbers, `true`/`false`, keys without escapes)
+/// and answers `None` for anything else, including what it does not handle
+/// (escapes, nested values, numbers out of the f64 range), so a caller can
+/// retry with [`decode`], which errors where JSON is invalid. Numbers are
+/// parsed by `fast-float2`, correctly rounded to the nearest f64 (as
+/// serde_json with `float_roundtrip` does).
+pub struct Cursor<'a> {
+    data: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Cursor<'a> {
+    pub fn new(data: &'a [u8]) -> Self {
+        Cursor { data, pos: 0 }
+    }
+
+    fn ws(&mut self) {
+        while let Some(b' ' | b'\t' | b'\n' | b'\r') = self.data.get(self.pos) {
+            self.pos += 1;
+        }
+    }
+
+    /// Skips whitespace, then consumes `b` if it is next.
+    pub fn eat(&mut self, b: u8) -> bool {
+        self.ws();
+        if self.data.get(self.pos) == Some(&b) {
+            self.pos += 1;
+            true
+        } else {
+            false
+        }
+    }
+
+    /// Whether only whitespace is left.
+    pub fn at_end(&mut self) -> bool {
+        self.ws();
+        self.pos == self.data.len()
+    }
+
+    /// A string without escapes (a key), then the `:` after it.
+    pub fn key(&mut self) -> Option<&'a str> {
+        if !self.eat(b'"') {
+            return None;
+        }
+        let start = self.pos;
+        let len = self.data[start..].iter().position(|&b| b == b'"')?;
+        let bytes = &self.data[start..start + len];
+        if bytes.iter().any(|&b| b == b'\\' || b < 0x20) {
+            return None;
+        }
+        self.pos = start + len + 1;
+        let key = std::str::from_utf8(bytes).ok()?;
+        self.eat(b':').then_some(key)
+    }
+
+    /// The token of a JSON number (`-?(0|[1-9]d*)(.d+)?([eE][+-]?d+)?`),
+    /// and whether it is an integer (no fraction, no exponent).
+    fn number_token(&mut self) -> Option<(&'a [u8], bool)> {
+        self.ws();
+        let d = self.data;
+        let start = self.pos;
+        let mut i = start;
+        let digits = |i: &mut usize| {
+            let s = *i;
+            while d.get(*i).is_some_and(u8::is_ascii_digit) {
+                *i += 1;
+            }
+            *i > s
+        };
+        if d.get(i) == Some(&b'-') {
+            i += 1;
+        }
+        match d.get(i) {
+            Some(b'0') => i += 1,
+            Some(b'1'..=b'9') => {
+                digits(&mut i);
+            }
+            _ => return None,
+        }
+        let mut integer = true;
+        if d.get(i) == Some(&b'.') {
+            i += 1;
+            integer = false;
+            if !digits(&mut i) {
+                return None;
+            }
+        }
+        if let Some(b'e' | b'E') = d.get(i) {
+            i += 1;
+            integer = false;
+            if let Some(b'+' | b'-') = d.get(i) {
+                i += 1;
+            }
+            if !digits(&mut i) {
+                return None;
+            }
+        }
+        self.pos = i;
+        Some((&d[start..i], integer))
+    }
+
+    /// A number as the nearest f64; `None` beyond the f64 range.
+    pub fn number(&mut self) -> Option<f64> {
+        let (t, _) = self.number_token()?;
+        let x: f64 = fast_float2::parse(t).ok()?;
+        x.is_finite().then_some(x)
+    }
+
+    /// A non-negative integer written without fraction or exponent.
+    pub fn uint(&mut self) -> Option<u64> {
+        let (t, integer) = self.number_token()?;
+        if !integer {
+            return None;
+        }
+        std::str::from_utf8(t).ok()?.parse().ok()
+    }
+
+    pub fn boolean(&mut self) -> Option<bool> {
+        self.ws();
+        for (word, v) in [(&b"true"[..], true), (&b"false"[..], false)] {
+            if self.data[self.pos..].starts_with(word) {
+                self.pos += word.len();
+                return Some(v);
+            }
+        }
+        None
+    }
+
+    /// An array of numbers, each appended to `out` as f64 → f32; `None`
+    /// for a number beyond the f32 range (as serde_json refuses it).
+    pub fn floats_f32(&mut self, out: &mut Vec<f32>) -> Option<()> {
+        if !self.eat(b'[') {
+            return None;
+        }
+        if self.eat(b']') {
+            return Some(());
+        }
+        loop {
+            let x = self.number()? as f32;
+            if x.is_infinite() {
+                return None;
+            }
+            out.push(x);
+            if self.eat(b']') {
+                return Some(());
+            }
+            if !self.eat(b',') {
+                return None;
+            }
+        }
     }
 }
 

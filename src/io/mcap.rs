@@ -132,12 +132,18 @@ struct Pending {
     log_time: u64,
     index: u64,
     decoder: Arc<Decoder>,
-    data: Vec<u8>,
+    /// The message's bytes in its batch's `data`.
+    span: std::ops::Range<usize>,
 }
 
-/// Messages read from the file, not yet decoded.
+/// Messages read from the file, not yet decoded: their bytes one after
+/// another in one buffer (one allocation a batch, not one a message).
+/// Decoded batches go back to the reader for reuse, so the buffers are not
+/// fresh memory for every batch.
+#[derive(Default)]
 struct Batch {
     messages: Vec<Pending>,
+    data: Vec<u8>,
     /// Messages of any topic read for this batch (for progress).
     read: u64,
 }
@@ -151,7 +157,13 @@ struct Scan {
 /// Reads the file's records in order, decompressing chunks, and sends the
 /// messages of the requested topics in batches. Errors are sent too; the
 /// scan stops when the receiver hangs up.
-fn scan(bytes: &[u8], path: &Path, topics: &[&str], tx: SyncSender<Result<Batch, Error>>) -> Scan {
+fn scan(
+    bytes: &[u8],
+    path: &Path,
+    topics: &[&str],
+    tx: SyncSender<Result<Batch, Error>>,
+    recycled: std::sync::mpsc::Receiver<Batch>,
+) -> Scan {
     let mut counts = vec![0u64; topics.len()];
     let mut seen_topics: Vec<String> = Vec::new();
     let mut out = Scan {
@@ -174,7 +186,11 @@ fn scan(bytes: &[u8], path: &Path, topics: &[&str], tx: SyncSender<Result<Batch,
         };
     // Per channel id: the requested topic and its decoder, or None to skip.
     let mut channels: HashMap<u16, Option<(usize, Arc<Decoder>)>> = HashMap::new();
-    let mut pending: Vec<Pending> = Vec::with_capacity(BATCH);
+    let fresh = || Batch {
+        messages: Vec::with_capacity(BATCH),
+        ..Default::default()
+    };
+    let mut pending = fresh();
     let (mut read, mut reported) = (0u64, 0u64);
     loop {
         let next = stream.next();
@@ -214,22 +230,29 @@ fn scan(bytes: &[u8], path: &Path, topics: &[&str], tx: SyncSender<Result<Batch,
                 slot.insert(entry);
             }
             if let Some(Some((t, dec))) = channels.get(&id) {
-                pending.push(Pending {
+                let start = pending.data.len();
+                pending.data.extend_from_slice(&msg.data);
+                pending.messages.push(Pending {
                     topic: *t,
                     log_time: msg.header.log_time,
                     index: counts[*t],
                     decoder: dec.clone(),
-                    data: msg.data.into_owned(),
+                    span: start..pending.data.len(),
                 });
                 counts[*t] += 1;
             }
         }
-        if pending.len() >= BATCH || (done && !pending.is_empty()) {
-            let messages = std::mem::replace(&mut pending, Vec::with_capacity(BATCH));
-            let batch = Batch {
-                messages,
-                read: read - reported,
+        if pending.messages.len() >= BATCH || (done && !pending.messages.is_empty()) {
+            let next = match recycled.try_recv() {
+                Ok(mut b) => {
+                    b.messages.clear();
+                    b.data.clear();
+                    b
+                }
+                Err(_) => fresh(),
             };
+            let mut batch = std::mem::replace(&mut pending, next);
+            batch.read = read - reported;
             reported = read;
             if tx.send(Ok(batch)).is_err() {
                 return out;
@@ -293,8 +316,9 @@ pub fn read_topics_with<T: Send, E: From<Error> + Send>(
     // others decode the previous batch: a bounded channel of batches keeps
     // the two overlapped and the memory bounded.
     let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Batch, Error>>(2);
+    let (back, recycled) = std::sync::mpsc::channel::<Batch>();
     let scanned = std::thread::scope(|scope| -> Result<Scan, E> {
-        let producer = scope.spawn(|| scan(&bytes, path, topics, tx));
+        let producer = scope.spawn(|| scan(&bytes, path, topics, tx, recycled));
         // Owned here, so an early return hangs up and the producer stops.
         let rx = rx;
         for batch in rx.iter() {
@@ -310,12 +334,15 @@ pub fn read_topics_with<T: Send, E: From<Error> + Send>(
                         topic: p.topic,
                         log_time: p.log_time,
                         index: p.index,
-                        data: &p.data,
+                        data: &batch.data[p.span.clone()],
                         decoder: &p.decoder,
                     })
                 })
                 .collect();
             task.inc(batch.read);
+            // The reader may have finished; a batch it will not reuse is
+            // simply dropped.
+            let _ = back.send(batch);
             for d in decoded {
                 sink(d?)?;
             }
