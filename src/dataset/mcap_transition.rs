@@ -178,42 +178,55 @@ pub fn read(path: &Path, opts: &ReadOptions, progress: &dyn Progress) -> Result<
     // (episode << 32 | step, message index), checked for repeats at the end.
     let mut keys: Vec<(u64, u64)> = Vec::new();
     let map = |raw: Raw<'_>| parse(path, topic, raw);
-    read_topics_with(path, &[topic], progress, &map, |p: Parsed| -> Result<()> {
-        let at = |what: String| {
-            Error::input(path, format!("topic {topic}, message {}: {what}", p.index))
-        };
-        // The first message fixes the dimensions.
-        let t = t.get_or_insert_with(|| Transitions::new(p.obs.len(), p.action.len()));
-        for (name, got, want) in [
-            ("obs", p.obs.len(), t.obs_dim),
-            ("action", p.action.len(), t.act_dim),
-            ("next_obs", p.next_obs.len(), t.obs_dim),
-        ] {
-            if got != want {
-                return Err(at(format!(
-                    "`{name}` has {got} values, expected {want} (the dimension of the first message)"
-                )));
+    // The summary's message count, to size the columns once.
+    let expected = std::cell::Cell::new(0usize);
+    let hint = |n: u64| expected.set(usize::try_from(n).unwrap_or(0));
+    read_topics_with(
+        path,
+        &[topic],
+        progress,
+        &map,
+        hint,
+        |p: Parsed| -> Result<()> {
+            let at = |what: String| {
+                Error::input(path, format!("topic {topic}, message {}: {what}", p.index))
+            };
+            // The first message fixes the dimensions.
+            let t = t.get_or_insert_with(|| {
+                keys.reserve(expected.get());
+                Transitions::with_capacity(p.obs.len(), p.action.len(), expected.get())
+            });
+            for (name, got, want) in [
+                ("obs", p.obs.len(), t.obs_dim),
+                ("action", p.action.len(), t.act_dim),
+                ("next_obs", p.next_obs.len(), t.obs_dim),
+            ] {
+                if got != want {
+                    return Err(at(format!(
+                        "`{name}` has {got} values, expected {want} (the dimension of the first message)"
+                    )));
+                }
             }
-        }
-        keys.push(((u64::from(p.episode) << 32) | u64::from(p.step), p.index));
-        let row = Row {
-            episode: p.episode,
-            step: p.step,
-            obs: &p.obs,
-            action: &p.action,
-            reward: p.reward,
-            next_obs: &p.next_obs,
-            terminated: p.terminated,
-            truncated: p.truncated,
-            timestamp_ns: i64::try_from(p.log_time).ok(),
-        };
-        if check_finite(&row, opts, &mut dropped, path, || {
-            format!("topic {topic}, message {}", p.index)
-        })? {
-            t.push(&row);
-        }
-        Ok(())
-    })?;
+            keys.push(((u64::from(p.episode) << 32) | u64::from(p.step), p.index));
+            let row = Row {
+                episode: p.episode,
+                step: p.step,
+                obs: &p.obs,
+                action: &p.action,
+                reward: p.reward,
+                next_obs: &p.next_obs,
+                terminated: p.terminated,
+                truncated: p.truncated,
+                timestamp_ns: i64::try_from(p.log_time).ok(),
+            };
+            if check_finite(&row, opts, &mut dropped, path, || {
+                format!("topic {topic}, message {}", p.index)
+            })? {
+                t.push(&row);
+            }
+            Ok(())
+        },
+    )?;
     let transitions =
         t.ok_or_else(|| Error::input(path, format!("topic {topic} has no messages")))?;
     keys.sort_unstable();

@@ -290,27 +290,43 @@ pub fn read_topics<E: From<Error> + Send>(
             value,
         })
     };
-    read_topics_with(path, topics, progress, &decode, sink)
+    read_topics_with(path, topics, progress, &decode, |_| {}, sink)
 }
 
 /// [`read_topics`] with a `map` that decodes each message into what the
 /// caller keeps, run in parallel (so decoding and per-message extraction
 /// cost no sequential time); `sink` gets the results in file order.
+/// `expected` is called first with the summary's message count of the
+/// topics, when the file has a summary with statistics (a sizing hint).
 pub fn read_topics_with<T: Send, E: From<Error> + Send>(
     path: &Path,
     topics: &[&str],
     progress: &dyn Progress,
     map: &(dyn Fn(Raw<'_>) -> Result<T, E> + Sync),
+    expected: impl FnOnce(u64),
     mut sink: impl FnMut(T) -> Result<(), E>,
 ) -> Result<ReadStats, E> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     if !bytes.starts_with(MAGIC) {
         return Err(Error::invalid(path, "not an MCAP file (bad magic)").into());
     }
-    let total = mcap::Summary::read(&bytes)
-        .ok()
-        .flatten()
-        .and_then(|s| s.stats.map(|st| st.message_count));
+    let summary = mcap::Summary::read(&bytes).ok().flatten();
+    let total = summary
+        .as_ref()
+        .and_then(|s| s.stats.as_ref().map(|st| st.message_count));
+    // The summary's count of the requested topics' messages, so a caller
+    // can size its buffers once (a hint: the messages are still counted).
+    if let Some(s) = &summary
+        && let Some(stats) = &s.stats
+    {
+        expected(
+            s.channels
+                .iter()
+                .filter(|(_, ch)| topics.contains(&ch.topic.as_str()))
+                .filter_map(|(id, _)| stats.channel_message_counts.get(id))
+                .sum(),
+        );
+    }
     let task = progress.task(&format!("reading {}", path.display()), total);
     // One thread reads the file and decompresses its chunks while the
     // others decode the previous batch: a bounded channel of batches keeps
