@@ -6,13 +6,16 @@
 #   scripts/setup-python.sh            # create .venv/ at the repo root if needed
 #   PYTHON=python3.11 scripts/setup-python.sh
 #   LVREP_VENV=/some/where scripts/setup-python.sh
+#   LVREP_REQUIREMENTS=... LVREP_IMPORT_CHECK=... for another venv (setup-bench-python.sh)
 #
 # Idempotent: the pip install is skipped when .venv/.lvrep-stamp already holds the
 # hash of scripts/requirements-test.txt (plus the interpreter version).
 set -euo pipefail
 
 repo_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-req="$repo_root/scripts/requirements-test.txt"
+req="${LVREP_REQUIREMENTS:-$repo_root/scripts/requirements-test.txt}"
+# The modules that must import once installed (a broken install fails here).
+check="${LVREP_IMPORT_CHECK:-mcap, mcap_protobuf, mcap_ros2, h5py, pyarrow, polars, numpy, google.protobuf, mujoco, gymnasium.envs.mujoco}"
 venv="${LVREP_VENV:-$repo_root/.venv}"
 python="${PYTHON:-python3}"
 stamp="$venv/.lvrep-stamp"
@@ -44,6 +47,6 @@ fi
 echo "setup-python: installing $(basename "$req") into $venv"
 rm -f "$stamp"
 "$venv/bin/python" -m pip install --disable-pip-version-check --no-input -q -r "$req"
-"$venv/bin/python" -c 'import mcap, mcap_protobuf, mcap_ros2, h5py, pyarrow, polars, numpy, google.protobuf, mujoco, gymnasium.envs.mujoco'
+"$venv/bin/python" -c "import $check"
 echo "$want" > "$stamp"
 echo "setup-python: done"

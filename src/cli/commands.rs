@@ -307,10 +307,11 @@ fn fit(g: &Global, bars: &Bars, a: FitArgs) -> Result<()> {
     };
     let stage = FitStage::new("fit", &config)?;
     let outcome = run_alone(g, bars, "fit", &stage, a.force)?;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    for f in [WEIGHTS_FILE, REPORT_FILE, CONFIG_FILE] {
-        copy_atomic(&outcome.dir.join(f), &a.out.join(f))?;
-    }
+    copy_outputs(
+        &outcome.dir,
+        &a.out,
+        &[WEIGHTS_FILE, REPORT_FILE, CONFIG_FILE],
+    )?;
     let r = &outcome.summary;
     if g.json {
         println!(
@@ -392,22 +393,20 @@ fn penalty(g: &Global, bars: &Bars, a: PenaltyArgs) -> Result<()> {
     };
     let stage = PenaltyStage::new("penalty", &config)?;
     let outcome = run_alone(g, bars, "penalty", &stage, a.force)?;
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     // penalty.json last: a reader that finds it finds everything else.
-    for f in [
-        FACTOR_FILE,
-        VALUES_FILE,
-        FEATURES_FILE,
-        PLOT_FILE,
-        WEIGHTS_FILE,
-        CONFIG_FILE,
-        REPORT_FILE,
-    ] {
-        let from = outcome.dir.join(f);
-        if from.exists() {
-            copy_atomic(&from, &out.join(f))?;
-        }
-    }
+    copy_outputs(
+        &outcome.dir,
+        &out,
+        &[
+            FACTOR_FILE,
+            VALUES_FILE,
+            FEATURES_FILE,
+            PLOT_FILE,
+            WEIGHTS_FILE,
+            CONFIG_FILE,
+            REPORT_FILE,
+        ],
+    )?;
     let r = &outcome.summary;
     if g.json {
         println!(
@@ -478,27 +477,22 @@ fn train(g: &Global, bars: &Bars, a: TrainArgs) -> Result<()> {
     };
     let stage = TrainStage::new("train", &config)?;
     let outcome = run_alone(g, bars, "train", &stage, a.force)?;
-    let best = outcome.dir.join(BEST_DIR);
-    if best.is_dir() {
-        let to = a.out.join(BEST_DIR);
-        std::fs::create_dir_all(&to).with_context(|| format!("creating {}", to.display()))?;
-        for f in [WEIGHTS_FILE, CONFIG_FILE] {
-            copy_atomic(&best.join(f), &to.join(f))?;
-        }
-    }
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    for f in [
-        PLOT_FILE,
-        CURVE_FILE,
-        REPORT_FILE,
-        WEIGHTS_FILE,
-        CONFIG_FILE,
-    ] {
-        let from = outcome.dir.join(f);
-        if from.exists() {
-            copy_atomic(&from, &a.out.join(f))?;
-        }
-    }
+    copy_outputs(
+        &outcome.dir.join(BEST_DIR),
+        &a.out.join(BEST_DIR),
+        &[WEIGHTS_FILE, CONFIG_FILE],
+    )?;
+    copy_outputs(
+        &outcome.dir,
+        &a.out,
+        &[
+            PLOT_FILE,
+            CURVE_FILE,
+            REPORT_FILE,
+            WEIGHTS_FILE,
+            CONFIG_FILE,
+        ],
+    )?;
     let r = &outcome.summary;
     if g.json {
         println!(
@@ -604,6 +598,18 @@ fn run_alone(
 }
 
 /// Copies `from` to `to` through a temporary file beside `to`.
+/// Copies the files of a stage output that exist, in the order given (the
+/// last one is the file a reader looks for first), into `to`.
+fn copy_outputs(from: &Path, to: &Path, files: &[&str]) -> Result<()> {
+    for f in files {
+        let src = from.join(f);
+        if src.exists() {
+            copy_atomic(&src, &to.join(f))?;
+        }
+    }
+    Ok(())
+}
+
 fn copy_atomic(from: &Path, to: &Path) -> Result<()> {
     let dir = match to.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,

@@ -46,19 +46,17 @@ pub fn features(
     }
 }
 
-/// Calls `f(first_row, φ)` for every batch of the rows in `obs`/`act`,
-/// advancing `task` by the rows done.
-fn for_batches(
-    model: &LatentModel,
-    rff: Option<&(FeatureMode, RffParams)>,
-    obs: &[f32],
-    act: &[f32],
-    task: &dyn Task,
-    mut f: impl FnMut(Mat<f64>) -> Result<()>,
-) -> Result<()> {
+/// (first row, φ) of every batch of [`BATCH_ROWS`] rows of `obs`/`act`,
+/// in row order; stops with an error when the process is interrupted.
+pub fn batches<'a>(
+    model: &'a LatentModel,
+    rff: Option<&'a (FeatureMode, RffParams)>,
+    obs: &'a [f32],
+    act: &'a [f32],
+) -> impl Iterator<Item = Result<(usize, Mat<f64>)>> + 'a {
     let (od, ad) = (model.obs_dim(), model.act_dim());
     let n = obs.len() / od.max(1);
-    for start in (0..n).step_by(BATCH_ROWS) {
+    (0..n).step_by(BATCH_ROWS).map(move |start| {
         if interrupted() {
             return Err(Error::Interrupted);
         }
@@ -70,10 +68,55 @@ fn for_batches(
             &act[start * ad..end * ad],
             start as u64,
         )?;
+        Ok((start, phi))
+    })
+}
+
+/// Calls `f(φ)` for every batch of the rows in `obs`/`act`, advancing
+/// `task` by the rows done.
+fn for_batches(
+    model: &LatentModel,
+    rff: Option<&(FeatureMode, RffParams)>,
+    obs: &[f32],
+    act: &[f32],
+    task: &dyn Task,
+    mut f: impl FnMut(Mat<f64>) -> Result<()>,
+) -> Result<()> {
+    for batch in batches(model, rff, obs, act) {
+        let (_, phi) = batch?;
+        let rows = phi.nrows() as u64;
         f(phi)?;
-        task.inc((end - start) as u64);
+        task.inc(rows);
     }
     Ok(())
+}
+
+/// Σ of `model`'s φ (features `rff`) over every (obs, action) row,
+/// factored with `lambda`: the penalty with `alpha` and `form`.
+fn accumulate(
+    model: &LatentModel,
+    rff: Option<(FeatureMode, RffParams)>,
+    (lambda, alpha, form): (f64, f64, super::PenaltyForm),
+    obs: &[f32],
+    act: &[f32],
+    progress: &dyn Progress,
+) -> Result<Penalty> {
+    let m = rff
+        .as_ref()
+        .map_or(model.z_dim(), |(_, p)| p.num_features());
+    let n = obs.len() / model.obs_dim().max(1);
+    let mut acc = Accumulator::new(m);
+    let task = progress.task("Σ = Σ φφᵀ + λI", Some(n as u64));
+    for_batches(model, rff.as_ref(), obs, act, task.as_ref(), |phi| {
+        acc.add(phi.as_ref())
+    })?;
+    task.finish();
+    Ok(Penalty {
+        factor: acc.finish(lambda)?,
+        alpha,
+        form,
+        rff,
+    })
 }
 
 /// Σ over every (obs, action) row, its factor, and b at every row, in row
@@ -93,24 +136,24 @@ pub fn fit(
         )),
         LatentKind::Categorical => None,
     };
-    let m = rff
-        .as_ref()
-        .map_or(model.z_dim(), |(_, p)| p.num_features());
-    let n = obs.len() / model.obs_dim().max(1);
-    let mut acc = Accumulator::new(m);
-    let task = progress.task("Σ = Σ φφᵀ + λI", Some(n as u64));
-    for_batches(model, rff.as_ref(), obs, act, task.as_ref(), |phi| {
-        acc.add(phi.as_ref())
-    })?;
-    task.finish();
-    let penalty = Penalty {
-        factor: acc.finish(config.lambda)?,
-        alpha: config.alpha,
-        form: config.form,
-        rff,
-    };
+    let scalars = (config.lambda, config.alpha, config.form);
+    let penalty = accumulate(model, rff, scalars, obs, act, progress)?;
     let b = query(model, &penalty, obs, act, progress)?;
     Ok((penalty, b))
+}
+
+/// The penalty `template` would be for `model`: Σ of this model's φ with
+/// `template`'s random features, λ, α and form (`train` recomputes it as
+/// the latent model moves).
+pub fn refit(
+    model: &LatentModel,
+    template: &Penalty,
+    obs: &[f32],
+    act: &[f32],
+    progress: &dyn Progress,
+) -> Result<Penalty> {
+    let scalars = (template.factor.lambda(), template.alpha, template.form);
+    accumulate(model, template.rff.clone(), scalars, obs, act, progress)
 }
 
 /// b(s,a) of a stored penalty at every (obs, action) row.

@@ -158,10 +158,7 @@ impl Stage for EvaluateStage {
     fn run(&self, ctx: &Context<'_>) -> Result<serde_json::Value, Error> {
         let source = match (&self.policy, self.policy.source()) {
             (PolicyRef::Stage { stage }, _) => {
-                let dir = ctx.upstream.get(stage).ok_or_else(|| Error::Missing {
-                    stage: self.name.clone(),
-                    msg: format!("upstream stage `{stage}` has no output"),
-                })?;
+                let dir = ctx.upstream_dir(&self.name, stage)?;
                 PolicySource::Dir(crate::policy::policy_dir_in(dir))
             }
             (_, Some(PolicySource::Dir(d))) => PolicySource::Dir(super::resolve(ctx.root, &d)),

@@ -62,6 +62,20 @@ pub struct Context<'a> {
     pub progress: &'a dyn Progress,
 }
 
+impl Context<'_> {
+    /// The output directory of upstream stage `upstream`, for a run of
+    /// stage `stage` (named in the error when it is missing).
+    pub fn upstream_dir(&self, stage: &str, upstream: &str) -> Result<&Path, Error> {
+        self.upstream
+            .get(upstream)
+            .map(PathBuf::as_path)
+            .ok_or_else(|| Error::Missing {
+                stage: stage.to_string(),
+                msg: format!("upstream stage `{upstream}` has no output"),
+            })
+    }
+}
+
 /// A stage: a pure function of its config, its inputs' content and the
 /// lvrep version, so its output can be cached under a key made of those.
 pub trait Stage: Send + Sync {
@@ -200,11 +214,8 @@ impl InputRef {
         match self {
             InputRef::Path(p) => Ok(resolve(ctx.root, p)),
             InputRef::Stage { stage: up } => {
-                let dir = ctx.upstream.get(up).ok_or_else(|| Error::Missing {
-                    stage: stage.to_string(),
-                    msg: format!("upstream stage `{up}` has no output"),
-                })?;
-                Ok(in_output.map_or_else(|| dir.clone(), |f| dir.join(f)))
+                let dir = ctx.upstream_dir(stage, up)?;
+                Ok(in_output.map_or_else(|| dir.to_path_buf(), |f| dir.join(f)))
             }
         }
     }

@@ -244,38 +244,33 @@ fn write_features(
             false,
         ),
     ]));
-    let (od, ad, n) = (data.obs_dim, data.act_dim, data.len());
-    let rows = crate::penalty::dataset::BATCH_ROWS;
-    let batches = (0..n).step_by(rows).map(|start| {
-        let end = (start + rows).min(n);
-        let phi = crate::penalty::dataset::features(
-            model,
-            penalty.rff.as_ref(),
-            &data.obs[start * od..end * od],
-            &data.action[start * ad..end * ad],
-            start as u64,
-        )?;
-        let values: Vec<f64> = (0..end - start)
-            .flat_map(|i| (0..m).map(move |j| (i, j)))
-            .map(|(i, j)| phi[(i, j)])
-            .collect();
-        let list = FixedSizeListArray::try_new(
-            item.clone(),
-            m as i32,
-            std::sync::Arc::new(Float64Array::from(values)),
-            None,
-        )
-        .map_err(|e| Error::Io(crate::io::Error::invalid(path, e.to_string())))?;
-        RecordBatch::try_new(
-            schema.clone(),
-            vec![
-                std::sync::Arc::new(UInt32Array::from(data.episode[start..end].to_vec())),
-                std::sync::Arc::new(UInt32Array::from(data.step[start..end].to_vec())),
-                std::sync::Arc::new(list),
-            ],
-        )
-        .map_err(|e| Error::Io(crate::io::Error::invalid(path, e.to_string())))
-    });
+    let batches =
+        crate::penalty::dataset::batches(model, penalty.rff.as_ref(), &data.obs, &data.action).map(
+            |batch| {
+                let (start, phi) = batch?;
+                let end = start + phi.nrows();
+                let values: Vec<f64> = (0..end - start)
+                    .flat_map(|i| (0..m).map(move |j| (i, j)))
+                    .map(|(i, j)| phi[(i, j)])
+                    .collect();
+                let list = FixedSizeListArray::try_new(
+                    item.clone(),
+                    m as i32,
+                    std::sync::Arc::new(Float64Array::from(values)),
+                    None,
+                )
+                .map_err(|e| Error::Io(crate::io::Error::invalid(path, e.to_string())))?;
+                RecordBatch::try_new(
+                    schema.clone(),
+                    vec![
+                        std::sync::Arc::new(UInt32Array::from(data.episode[start..end].to_vec())),
+                        std::sync::Arc::new(UInt32Array::from(data.step[start..end].to_vec())),
+                        std::sync::Arc::new(list),
+                    ],
+                )
+                .map_err(|e| Error::Io(crate::io::Error::invalid(path, e.to_string())))
+            },
+        );
     crate::io::parquet::write::<Error>(path, schema.clone(), &[], batches)
 }
 

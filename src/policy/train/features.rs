@@ -62,10 +62,6 @@ pub(super) fn row(values: Vec<f32>, device: &Device) -> Tensor<2> {
     elbo::matrix(values, 1, n, device)
 }
 
-fn f32s(v: impl IntoIterator<Item = f64>) -> Vec<f32> {
-    v.into_iter().map(|x| x as f32).collect()
-}
-
 impl FeatureMap {
     /// Checks that `penalty` was built for `model` (its φ size and kind)
     /// and moves both onto `device`.
@@ -94,7 +90,7 @@ impl FeatureMap {
                 Some(Rff {
                     omega_t: elbo::matrix(t, dz, mm, device),
                     omega_sq_t: elbo::matrix(t2, dz, mm, device),
-                    bias: row(f32s(p.bias().iter().copied()), device),
+                    bias: row(p.bias().iter().map(|&x| x as f32).collect(), device),
                     scale: (2.0 / mm as f64).sqrt(),
                     mode: *mode,
                 })
@@ -188,6 +184,22 @@ impl FeatureMap {
         let r_n = self.net.decoder.forward(z_mean, bounds).reward;
         let r_hat = r_n * self.reward_std + self.reward_mean;
         (phi, r_hat)
+    }
+
+    /// [`FeatureMap::phi`] with the Monte Carlo noise, when the features
+    /// need it, drawn from `rng` (`[B, m]` standard normals, row-major).
+    pub fn phi_drawing(
+        &self,
+        obs: Tensor<2>,
+        act: Tensor<2>,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let noise = self.needs_noise().then(|| {
+            let rows = obs.dims()[0];
+            let eps = super::normals(rng, rows * self.m);
+            elbo::matrix(eps, rows, self.m, &self.device)
+        });
+        self.phi(obs, act, noise)
     }
 
     /// b(s,a) `[B, 1]` from φ `[B, m]`.

@@ -3,8 +3,9 @@
 //! dataset minibatches per SAC step, a target latent network
 //! θ̄ ← τθ + (1 − τ)θ̄ (`latent_tau`, the paper's 0.005) that φ is read
 //! from, and Σ (so b) recomputed from the target network's φ over the whole
-//! dataset every `penalty_refresh_every` steps (the stored Σ belongs to the
-//! fitted model, not to a moving one). The random features (ω, b) stay the
+//! dataset every `penalty_refresh_every` steps
+//! ([`crate::penalty::dataset::refit`]: the stored Σ belongs to the fitted
+//! model, not to a moving one). The random features (ω, b) stay the
 //! penalty's.
 
 use burn::module::{Module, Param};
@@ -17,7 +18,6 @@ use super::{Error, Result};
 use crate::dataset::Transitions;
 use crate::model::net::{Decoder, Mlp, Networks};
 use crate::model::{LatentModel, elbo};
-use crate::penalty::{Accumulator, Penalty};
 
 /// The online latent model, its optimiser, and the target network.
 pub struct LatentTrainer {
@@ -101,40 +101,6 @@ impl LatentTrainer {
             self.target.clone(),
         )
     }
-}
-
-/// Σ and its factor recomputed from `model`'s φ over `obs`/`act`, with the
-/// penalty's random features, λ, α and form.
-pub fn refresh_penalty(
-    model: &LatentModel,
-    penalty: &Penalty,
-    obs: &[f32],
-    act: &[f32],
-) -> Result<Penalty> {
-    let m = penalty.factor.dim();
-    let mut acc = Accumulator::new(m);
-    let (od, ad) = (model.obs_dim(), model.act_dim());
-    let n = obs.len() / od.max(1);
-    let rows = crate::penalty::dataset::BATCH_ROWS;
-    let bad = |e: crate::penalty::Error| Error::Inputs(format!("recomputing Σ: {e}"));
-    for start in (0..n).step_by(rows) {
-        let end = (start + rows).min(n);
-        let phi = crate::penalty::dataset::features(
-            model,
-            penalty.rff.as_ref(),
-            &obs[start * od..end * od],
-            &act[start * ad..end * ad],
-            start as u64,
-        )
-        .map_err(bad)?;
-        acc.add(phi.as_ref()).map_err(bad)?;
-    }
-    Ok(Penalty {
-        factor: acc.finish(penalty.factor.lambda()).map_err(bad)?,
-        alpha: penalty.alpha,
-        form: penalty.form,
-        rff: penalty.rff.clone(),
-    })
 }
 
 fn lerp<const D: usize>(t: Param<Tensor<D>>, o: &Param<Tensor<D>>, tau: f64) -> Param<Tensor<D>> {

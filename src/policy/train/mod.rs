@@ -60,6 +60,8 @@ pub enum Error {
     Model(#[from] crate::model::Error),
     #[error(transparent)]
     Sim(#[from] crate::sim::Error),
+    #[error(transparent)]
+    Penalty(#[from] crate::penalty::Error),
     /// A loss became NaN or infinite.
     #[error("training diverged at step {step}: the {what} is {value} (try lower learning rates)")]
     Diverged {
@@ -80,6 +82,7 @@ impl Error {
             Error::Config(_) | Error::Inputs(_) | Error::Diverged { .. } => true,
             Error::Model(e) => e.is_bad_input(),
             Error::Sim(e) => e.is_bad_input(),
+            Error::Penalty(e) => e.is_bad_input(),
             Error::Threads(_) | Error::Interrupted => false,
         }
     }
@@ -379,8 +382,7 @@ fn batch(
 fn scalar(t: Tensor<1>) -> Result<f64> {
     Ok(crate::model::net::read(t)?
         .first()
-        .copied()
-        .unwrap_or(f64::NAN as f32) as f64)
+        .map_or(f64::NAN, |&x| f64::from(x)))
 }
 
 fn adam() -> AdamConfig {
@@ -675,11 +677,7 @@ impl Trainer<'_> {
     /// φ and r̂ of (obs, raw action), with feature noise when the penalty's
     /// features are Monte Carlo.
     fn phi(&mut self, f: &FeatureMap, obs: Tensor<2>, act: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
-        let noise = f.needs_noise().then(|| {
-            let rows = obs.dims()[0];
-            self.noise(rows, f.dim())
-        });
-        f.phi(obs, act, noise)
+        f.phi_drawing(obs, act, &mut self.noise_rng)
     }
 
     fn sac(
@@ -723,7 +721,13 @@ impl Trainer<'_> {
                     l.update(data, c.feature_updates_per_step, c.batch_size, c.latent_tau)?;
                 if s.is_multiple_of(c.penalty_refresh_every) {
                     let m = l.target_model();
-                    current = latent::refresh_penalty(&m, &current, &data.obs, &data.action)?;
+                    current = crate::penalty::dataset::refit(
+                        &m,
+                        &current,
+                        &data.obs,
+                        &data.action,
+                        &NoProgress,
+                    )?;
                     f = FeatureMap::new(&m, &current, &self.device)?;
                 } else {
                     f.set_networks(l.target());
@@ -830,10 +834,7 @@ impl Trainer<'_> {
                 .raw(self.actor.sample(self.frame.norm(o.clone()), eps).action)
                 .detach();
             let act_v = crate::model::net::read(act.clone())?;
-            let noise = f
-                .needs_noise()
-                .then(|| matrix(normals(rng, n * f.dim()), n, f.dim(), &self.device));
-            let (phi, _) = f.phi(o, act, noise);
+            let (phi, _) = f.phi_drawing(o, act, rng);
             let b = crate::model::net::read(f.penalty(phi).detach())?;
             let step = model.sample(&obs, &act_v, rng)?;
             let buf = self.model_buffer.as_mut().expect("rollouts have a buffer");

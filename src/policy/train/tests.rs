@@ -320,12 +320,20 @@ fn sac_without_a_penalty_and_a_mismatched_penalty_are_refused() {
 #[test]
 fn refreshing_the_penalty_from_the_same_model_changes_nothing() {
     let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::MonteCarlo);
-    let again = latent::refresh_penalty(&model, &penalty, &data.obs, &data.action).unwrap();
+    let again =
+        crate::penalty::dataset::refit(&model, &penalty, &data.obs, &data.action, &NoProgress)
+            .unwrap();
     assert_eq!(again, penalty);
     let mut t = latent::LatentTrainer::new(&model, ChaCha8Rng::seed_from_u64(1), &cpu().autodiff());
     t.update(&data, 3, 32, 0.5).unwrap();
-    let moved =
-        latent::refresh_penalty(&t.target_model(), &penalty, &data.obs, &data.action).unwrap();
+    let moved = crate::penalty::dataset::refit(
+        &t.target_model(),
+        &penalty,
+        &data.obs,
+        &data.action,
+        &NoProgress,
+    )
+    .unwrap();
     assert_ne!(moved.factor, penalty.factor);
     assert_eq!(moved.rff, penalty.rff);
 }
