@@ -181,7 +181,7 @@ pub fn read(path: &Path, opts: &ReadOptions, progress: &dyn Progress) -> Result<
     // The summary's message count, to size the columns once.
     let expected = std::cell::Cell::new(0usize);
     let hint = |n: u64| expected.set(usize::try_from(n).unwrap_or(0));
-    read_topics_with(
+    let stats = read_topics_with(
         path,
         &[topic],
         progress,
@@ -244,9 +244,9 @@ pub fn read(path: &Path, opts: &ReadOptions, progress: &dyn Progress) -> Result<
     }
     // A log `lvrep collect` wrote names its environment in its metadata
     // record; a log without one (or with an unreadable summary) names none.
-    let env = super::mcap_log::read_metadata(path)
-        .ok()
-        .flatten()
+    let env = stats
+        .metadata
+        .get(super::mcap_log::METADATA_NAME)
         .and_then(|m| m.get("env").cloned());
     Ok(Ingested {
         transitions,

@@ -5,7 +5,7 @@
 //! and messages are decoded in parallel batches, delivered to the caller in
 //! file order with their log time and their index within their topic.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::mpsc::SyncSender;
@@ -122,6 +122,9 @@ impl Decoder {
 pub struct ReadStats {
     /// Messages delivered, per requested topic.
     pub messages: Vec<u64>,
+    /// The metadata records the summary indexes, by name (none without a
+    /// summary; a record that does not read is left out).
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
 }
 
 /// Messages decoded per parallel batch.
@@ -386,5 +389,20 @@ pub fn read_topics_with<T: Send, E: From<Error> + Send>(
             .into());
         }
     }
-    Ok(ReadStats { messages: counts })
+    let metadata = summary
+        .as_ref()
+        .map(|s| {
+            s.metadata_indexes
+                .iter()
+                .filter_map(|i| {
+                    let m = mcap::read::metadata(&bytes, i).ok()?;
+                    Some((i.name.clone(), m.metadata))
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    Ok(ReadStats {
+        messages: counts,
+        metadata,
+    })
 }
