@@ -339,6 +339,23 @@ pub fn encode_weights(tensors: &Tensors) -> Result<Vec<u8>, String> {
 /// into a temporary sibling directory, then one rename, so a reader never
 /// sees half a policy. Returns the content hash.
 pub fn save(dir: &Path, config: &PolicyConfig, tensors: &Tensors) -> Result<String, Error> {
+    let (config_bytes, weights) = encode(dir, config, tensors)?;
+    crate::io::create_dir_atomic(
+        dir,
+        &[(CONFIG_FILE, &config_bytes), (WEIGHTS_FILE, &weights)],
+    )
+    .map_err(|(path, source)| Error::Io { path, source })?;
+    Ok(content_hash(&config_bytes, &weights))
+}
+
+/// The bytes of `config.json` and `actor.safetensors` of a policy to be
+/// written into `dir` (named in errors), checked as [`load`] would check
+/// them.
+pub fn encode(
+    dir: &Path,
+    config: &PolicyConfig,
+    tensors: &Tensors,
+) -> Result<(Vec<u8>, Vec<u8>), Error> {
     config.validate().map_err(|msg| Error::Config {
         path: dir.join(CONFIG_FILE),
         msg,
@@ -356,13 +373,7 @@ pub fn save(dir: &Path, config: &PolicyConfig, tensors: &Tensors) -> Result<Stri
         msg: e.to_string(),
     })?;
     config_bytes.push(b'\n');
-
-    crate::io::create_dir_atomic(
-        dir,
-        &[(CONFIG_FILE, &config_bytes), (WEIGHTS_FILE, &weights)],
-    )
-    .map_err(|(path, source)| Error::Io { path, source })?;
-    Ok(content_hash(&config_bytes, &weights))
+    Ok((config_bytes, weights))
 }
 
 /// The policy's content hash: hex sha256 of

@@ -226,16 +226,15 @@ fn write_outputs(
     config: &TrainConfig,
 ) -> Result<serde_json::Value, Error> {
     // The policy files at the top of the output, so `--out DIR` is a policy
-    // directory; written into a temporary sibling first by `format::save`.
-    let tmp = dir.join(".policy");
-    crate::policy::format::save(&tmp, &out.last.config, &out.last.tensors)?;
-    for f in [
-        crate::policy::format::CONFIG_FILE,
-        crate::policy::format::WEIGHTS_FILE,
+    // directory (the output is a temporary directory until the stage ends).
+    let (config_bytes, weights) =
+        crate::policy::format::encode(dir, &out.last.config, &out.last.tensors)?;
+    for (f, bytes) in [
+        (crate::policy::format::CONFIG_FILE, config_bytes),
+        (crate::policy::format::WEIGHTS_FILE, weights),
     ] {
-        std::fs::rename(tmp.join(f), dir.join(f)).map_err(io_err(&dir.join(f)))?;
+        std::fs::write(dir.join(f), bytes).map_err(io_err(&dir.join(f)))?;
     }
-    std::fs::remove_dir(&tmp).map_err(io_err(&tmp))?;
     if let Some(b) = &out.best {
         crate::policy::format::save(&dir.join(BEST_DIR), &b.config, &b.tensors)?;
     }
