@@ -122,20 +122,16 @@ fn evaluate_section(s: &Json) -> String {
 }
 
 fn train_section(s: &Json) -> String {
-    let score = |p: &[&str]| {
-        let mut path = p.to_vec();
-        path.push("eval");
-        let e = path.iter().try_fold(s, |v, k| v.get(k));
-        match e.filter(|e| !e.is_null()) {
-            None => "-".to_string(),
-            Some(e) => {
-                let mut t = num(e, &["return_mean"]).map_or("-".into(), |x| format!("{x:.1}"));
-                if let Some(sc) = num(e, &["normalized_score"]) {
-                    t += &format!(" (score {sc:.1})");
-                }
-                t
+    // "return (score)" of the `which` policy's evaluation, or "-".
+    let score = |which: &str| match s.pointer(&format!("/{which}/eval")) {
+        Some(e) if !e.is_null() => {
+            let mut t = num(e, &["return_mean"]).map_or("-".into(), |x| format!("{x:.1}"));
+            if let Some(sc) = num(e, &["normalized_score"]) {
+                t += &format!(" (score {sc:.1})");
             }
+            t
         }
+        _ => "-".to_string(),
     };
     format!(
         "Algorithm `{}`, {} gradient steps, {:.0} updates/s.\n\n| policy | step | return (D4RL score) |\n|---|---|---|\n| last | {} | {} |\n| best evaluated | {} | {} |\n\n",
@@ -143,9 +139,9 @@ fn train_section(s: &Json) -> String {
         s.get("steps").cloned().unwrap_or(Json::Null),
         num(s, &["updates_per_second"]).unwrap_or(f64::NAN),
         s.pointer("/last/step").cloned().unwrap_or(Json::Null),
-        score(&["last"]),
+        score("last"),
         s.pointer("/best/step").cloned().unwrap_or(Json::Null),
-        score(&["best"]),
+        score("best"),
     )
 }
 
