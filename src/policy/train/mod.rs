@@ -520,19 +520,19 @@ impl Trainer<'_> {
         )
     }
 
-    fn snapshot(&self, step: u64, eval: Option<EvalPoint>) -> Result<Snapshot> {
-        Ok(Snapshot {
+    fn snapshot(&self, step: u64, tensors: Tensors, eval: Option<EvalPoint>) -> Snapshot {
+        Snapshot {
             step,
             config: self.frame.config.clone(),
-            tensors: self.actor.tensors()?,
+            tensors,
             eval,
-        })
+        }
     }
 
     /// The deterministic policy's score over `eval_episodes` seeded episodes.
-    fn evaluate(&self) -> Result<Option<EvalPoint>> {
+    fn evaluate(&self, tensors: &Tensors) -> Result<Option<EvalPoint>> {
         let Some(env) = self.env else { return Ok(None) };
-        let actor = Actor::new(self.frame.config.clone(), &self.actor.tensors()?)
+        let actor = Actor::new(self.frame.config.clone(), tensors)
             .map_err(|e| Error::Inputs(format!("the trained actor: {e}")))?;
         let policy = Policy::from_actor(actor, "training");
         let spec = EvaluateSpec {
@@ -578,7 +578,17 @@ impl Trainer<'_> {
         if !(log || eval_now) {
             return Ok(());
         }
-        let eval = if eval_now { self.evaluate()? } else { None };
+        // The actor's weights, exported once for the evaluation and, if it
+        // is the best so far, the snapshot.
+        let tensors = if eval_now {
+            Some(self.actor.tensors()?)
+        } else {
+            None
+        };
+        let eval = match &tensors {
+            Some(t) => self.evaluate(t)?,
+            None => None,
+        };
         let v = window.take();
         if !v[0].is_finite() {
             return Err(Error::Diverged {
@@ -622,7 +632,7 @@ impl Trainer<'_> {
                 .and_then(|b| b.eval)
                 .is_none_or(|b| e.return_mean > b.return_mean);
             if better {
-                *best = Some(self.snapshot(s, Some(e))?);
+                *best = tensors.map(|t| self.snapshot(s, t, Some(e)));
             }
         }
         task.set_message(msg);
@@ -638,7 +648,7 @@ impl Trainer<'_> {
     ) -> Result<TrainOutput> {
         let last_eval = curve.last().and_then(|r| r.eval);
         Ok(TrainOutput {
-            last: self.snapshot(self.config.steps, last_eval)?,
+            last: self.snapshot(self.config.steps, self.actor.tensors()?, last_eval),
             best,
             curve,
             updates_per_second: self.config.steps as f64
