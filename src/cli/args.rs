@@ -61,6 +61,8 @@ pub enum Command {
     Penalty(PenaltyArgs),
     /// Train a policy: penalised SAC on the model's features (LV-Rep), or behaviour cloning.
     Train(TrainArgs),
+    /// Learn a policy by acting in a MuJoCo environment (SAC), with checkpoints and its replay buffer as a dataset; resumes a stopped run.
+    Online(OnlineArgs),
 }
 
 #[derive(Debug, Args)]
@@ -242,4 +244,26 @@ pub struct TrainArgs {
     /// Retrain even if the cache holds this policy.
     #[arg(long)]
     pub force: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct OnlineArgs {
+    /// The environment: HalfCheetah-v5, Hopper-v5, Walker2d-v5, Ant-v5.
+    #[arg(long)]
+    pub env: String,
+    /// `sac` (plain soft actor-critic, critic on (s, a)); overrides the config's `algo`.
+    #[arg(long)]
+    pub algo: Option<String>,
+    /// Environment steps; overrides the config's `steps` (default 300000).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Root seed; overrides the config's `seed` (default 0).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// The online config (TOML, the fields of `OnlineConfig`); defaults if left out.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The run directory (checkpoints/, policy/, best/, replay.parquet, online.json, curve.csv); a directory holding this run resumes it.
+    #[arg(short, long)]
+    pub out: PathBuf,
 }

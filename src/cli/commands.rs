@@ -9,8 +9,8 @@ use crate::dataset::{DropCounts, ReadOptions};
 use anyhow::{Context as _, Result};
 
 use super::args::{
-    Cli, CollectArgs, Command, EvaluateArgs, FitArgs, Global, IngestArgs, InspectArgs, PenaltyArgs,
-    PenaltyCommand, PenaltyQueryArgs, RunArgs, TrainArgs,
+    Cli, CollectArgs, Command, EvaluateArgs, FitArgs, Global, IngestArgs, InspectArgs, OnlineArgs,
+    PenaltyArgs, PenaltyCommand, PenaltyQueryArgs, RunArgs, TrainArgs,
 };
 use super::progress::Bars;
 
@@ -31,6 +31,7 @@ pub fn dispatch(cli: Cli) -> Result<()> {
         Command::Fit(a) => fit(&g, &bars, a),
         Command::Penalty(a) => penalty(&g, &bars, a),
         Command::Train(a) => train(&g, &bars, a),
+        Command::Online(a) => online(&g, &bars, a),
     }
 }
 
@@ -657,4 +658,56 @@ pub fn evaluation_text(r: &serde_json::Value, policy: &str) -> String {
         );
     }
     s
+}
+
+/// `lvrep online`: SAC in a MuJoCo environment into a run directory
+/// (resumed when it holds this run).
+fn online(g: &Global, bars: &Bars, a: OnlineArgs) -> Result<()> {
+    use crate::policy::online::{OnlineAlgo, OnlineConfig};
+    let env: crate::env::EnvId = a.env.parse()?;
+    let mut config: OnlineConfig = read_config(a.config.as_deref())?;
+    if let Some(algo) = &a.algo {
+        config.algo = match algo.as_str() {
+            "sac" => OnlineAlgo::Sac,
+            other => {
+                return Err(UsageError(format!("--algo {other}: unknown algorithm (sac)")).into());
+            }
+        };
+    }
+    if let Some(s) = a.steps {
+        config.steps = s;
+    }
+    if let Some(s) = a.seed {
+        config.seed = s;
+    }
+    let r = crate::policy::online::run(env, &config, &a.out, bars)?;
+    if g.json {
+        println!(
+            "{}",
+            serde_json::json!({"type": "online", "out": a.out, "env": r.env, "steps": r.steps,
+                "episodes": r.episodes, "resumed_from": r.resumed_from, "last": r.last,
+                "best_step": r.best_step, "best": r.best, "steps_per_second": r.steps_per_second})
+        );
+        return Ok(());
+    }
+    let score = |e: &crate::policy::train::EvalPoint| {
+        let mut t = format!("return {:.1}", e.return_mean);
+        if let Some(s) = e.normalized_score {
+            t += &format!(", D4RL score {s:.1}");
+        }
+        t
+    };
+    if let Some(s) = r.resumed_from {
+        println!("resumed from the checkpoint at step {s}");
+    }
+    println!(
+        "{} steps, {} episodes ({:.0} steps/s); last: {}",
+        r.steps,
+        r.episodes,
+        r.steps_per_second,
+        score(&r.last)
+    );
+    println!("best at step {}: {}", r.best_step, score(&r.best));
+    println!("wrote {}", a.out.display());
+    Ok(())
 }

@@ -91,6 +91,8 @@ fn exit_code(e: &anyhow::Error) -> u8 {
             Some(e.is_bad_input())
         } else if let Some(e) = cause.downcast_ref::<crate::model::Error>() {
             Some(e.is_bad_input())
+        } else if let Some(e) = cause.downcast_ref::<crate::policy::online::Error>() {
+            Some(e.is_bad_input())
         } else {
             cause.downcast_ref::<commands::UsageError>().map(|_| true)
         };

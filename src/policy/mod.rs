@@ -7,6 +7,7 @@
 
 pub mod actor;
 pub mod format;
+pub mod online;
 pub mod train;
 
 use std::fmt;

@@ -10,6 +10,7 @@ mod env_parity;
 mod fit_cli;
 mod hdf5_readers;
 mod ingest_cli;
+mod online_cli;
 mod penalty_cli;
 mod pipeline_cache;
 mod pipeline_cli;

@@ -216,3 +216,18 @@ impl FeatureMap {
         &self.device
     }
 }
+
+impl super::sac::CriticInput for FeatureMap {
+    fn encode(
+        &self,
+        obs: Tensor<2>,
+        act: Tensor<2>,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> (Tensor<2>, Tensor<2>) {
+        self.phi_drawing(obs, act, rng)
+    }
+
+    fn penalty(&self, phi: Tensor<2>) -> Tensor<2> {
+        FeatureMap::penalty(self, phi)
+    }
+}

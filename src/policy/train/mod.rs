@@ -18,6 +18,7 @@ pub mod config;
 pub mod features;
 pub mod latent;
 pub mod nets;
+pub mod sac;
 
 #[cfg(test)]
 mod tests;
@@ -30,14 +31,15 @@ use burn::tensor::{Device, Tensor};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 pub use config::{Algo, Pessimism, TrainConfig};
 use features::FeatureMap;
-use nets::{ActorNet, Critics, LogAlpha};
+use nets::{ActorNet, Critics};
+use sac::Sac;
 
 use crate::dataset::{DatasetMeta, Transitions};
-use crate::env::EnvId;
+use crate::env::{EnvId, EnvSpec};
 use crate::model::LatentModel;
 use crate::model::elbo::matrix;
 use crate::model::normalise::Normaliser;
@@ -100,7 +102,7 @@ pub struct Inputs<'a> {
 }
 
 /// The score of one evaluation.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EvalPoint {
     pub return_mean: f64,
     pub return_std: f64,
@@ -158,24 +160,24 @@ mod stream {
     pub const LATENT: u64 = 6;
 }
 
-fn rng(seed: u64, stream: u64) -> ChaCha8Rng {
+pub(crate) fn rng(seed: u64, stream: u64) -> ChaCha8Rng {
     let mut r = ChaCha8Rng::seed_from_u64(seed);
     r.set_stream(stream);
     r
 }
 
-fn normals(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+pub(crate) fn normals(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
     (0..n).map(|_| StandardNormal.sample(rng)).collect()
 }
 
 /// The action box and observation statistics the policy is made with.
-struct Frame {
+pub(crate) struct Frame {
     obs_mean: Tensor<2>,
     obs_std: Tensor<2>,
     /// (high − low)/2 and (high + low)/2, `[1, act_dim]`.
     half: Tensor<2>,
     mid: Tensor<2>,
-    config: PolicyConfig,
+    pub config: PolicyConfig,
 }
 
 impl Frame {
@@ -222,6 +224,24 @@ impl Frame {
         config.env = env.map(|e| e.to_string());
         config.obs_mean = stats.obs_mean;
         config.obs_std = stats.obs_std;
+        Ok(Frame::of(config, device))
+    }
+
+    /// The frame of a policy acting in `spec`'s environment on raw
+    /// observations (identity normalisation), as `online` trains it.
+    pub(crate) fn identity(spec: &EnvSpec, hidden: &[usize], device: &Device) -> Frame {
+        let mut config = PolicyConfig::new(
+            spec.obs_dim,
+            hidden.to_vec(),
+            Activation::Relu,
+            spec.action_low.clone(),
+            spec.action_high.clone(),
+        );
+        config.env = Some(spec.id.to_string());
+        Frame::of(config, device)
+    }
+
+    fn of(config: PolicyConfig, device: &Device) -> Frame {
         let row = |v| features::row(v, device);
         let half = config
             .action_low
@@ -235,21 +255,21 @@ impl Frame {
             .zip(&config.action_high)
             .map(|(l, h)| (h + l) / 2.0)
             .collect();
-        Ok(Frame {
+        Frame {
             obs_mean: row(config.obs_mean.clone()),
             obs_std: row(config.obs_std.clone()),
             half: row(half),
             mid: row(mid),
             config,
-        })
+        }
     }
 
-    fn norm(&self, obs: Tensor<2>) -> Tensor<2> {
+    pub(crate) fn norm(&self, obs: Tensor<2>) -> Tensor<2> {
         (obs - self.obs_mean.clone()) / self.obs_std.clone()
     }
 
     /// `[-1, 1]` units to the raw action box.
-    fn raw(&self, u: Tensor<2>) -> Tensor<2> {
+    pub(crate) fn raw(&self, u: Tensor<2>) -> Tensor<2> {
         u * self.half.clone() + self.mid.clone()
     }
 
@@ -260,18 +280,18 @@ impl Frame {
 }
 
 /// A batch of transitions as tensors, raw units; `not_done` = 1 − terminated.
-struct Batch {
-    obs: Tensor<2>,
-    act: Tensor<2>,
-    reward: Tensor<2>,
-    next_obs: Tensor<2>,
-    not_done: Tensor<2>,
+pub(crate) struct Batch {
+    pub obs: Tensor<2>,
+    pub act: Tensor<2>,
+    pub reward: Tensor<2>,
+    pub next_obs: Tensor<2>,
+    pub not_done: Tensor<2>,
 }
 
 /// Transitions in flat row-major arrays: the dataset's (borrowed, so the
 /// dataset is in memory once), or the model's rollouts (a ring buffer).
 #[derive(Default)]
-struct Table<'a> {
+pub(crate) struct Table<'a> {
     obs_dim: usize,
     act_dim: usize,
     obs: Cow<'a, [f32]>,
@@ -286,6 +306,20 @@ struct Table<'a> {
 
 impl<'a> Table<'a> {
     fn of(data: &'a Transitions) -> Table<'a> {
+        let not_done: Vec<f32> = data
+            .terminated
+            .iter()
+            .map(|&t| if t { 0.0 } else { 1.0 })
+            .collect();
+        Table {
+            not_done: Cow::Owned(not_done),
+            ..Table::view(data, &[])
+        }
+    }
+
+    /// The dataset's arrays as they are, with `not_done` (1 − terminated,
+    /// kept by the caller as the dataset grows).
+    pub(crate) fn view(data: &'a Transitions, not_done: &'a [f32]) -> Table<'a> {
         Table {
             obs_dim: data.obs_dim,
             act_dim: data.act_dim,
@@ -293,11 +327,7 @@ impl<'a> Table<'a> {
             act: Cow::Borrowed(&data.action),
             reward: Cow::Borrowed(&data.reward),
             next_obs: Cow::Borrowed(&data.next_obs),
-            not_done: data
-                .terminated
-                .iter()
-                .map(|&t| if t { 0.0 } else { 1.0 })
-                .collect(),
+            not_done: Cow::Borrowed(not_done),
             cap: 0,
             head: 0,
         }
@@ -352,7 +382,7 @@ impl<'a> Table<'a> {
 
 /// `real` rows from the dataset and the rest of `size` from the model
 /// buffer (all from the dataset while it is empty).
-fn batch(
+pub(crate) fn batch(
     real: &Table<'_>,
     model: Option<&Table<'_>>,
     size: usize,
@@ -379,13 +409,13 @@ fn batch(
     }
 }
 
-fn scalar(t: Tensor<1>) -> Result<f64> {
+pub(crate) fn scalar(t: Tensor<1>) -> Result<f64> {
     Ok(crate::model::net::read(t)?
         .first()
         .map_or(f64::NAN, |&x| f64::from(x)))
 }
 
-fn adam() -> AdamConfig {
+pub(crate) fn adam() -> AdamConfig {
     // PyTorch's defaults (burn's own ε is 1e-5).
     AdamConfig::new().with_epsilon(1e-8)
 }
@@ -411,6 +441,36 @@ impl Window {
         *self = Window::default();
         out
     }
+}
+
+/// The score of the deterministic actor (`config`, `tensors`) over
+/// `episodes` episodes of `env` seeded with `seed`, on `threads` threads.
+pub(crate) fn score(
+    env: EnvId,
+    config: &PolicyConfig,
+    tensors: &Tensors,
+    episodes: u64,
+    seed: u64,
+    threads: usize,
+) -> Result<EvalPoint> {
+    let actor = Actor::new(config.clone(), tensors)
+        .map_err(|e| Error::Inputs(format!("the trained actor: {e}")))?;
+    let policy = Policy::from_actor(actor, "training");
+    let spec = EvaluateSpec {
+        env,
+        episodes,
+        seed,
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| Error::Threads(e.to_string()))?;
+    let r = pool.install(|| evaluate(&spec, &policy, &NoProgress))?;
+    Ok(EvalPoint {
+        return_mean: r.ret.mean,
+        return_std: r.ret.std,
+        normalized_score: r.normalized_score.map(|s| s.mean),
+    })
 }
 
 /// Trains a policy on `inputs` by `config`. The networks train on one
@@ -511,15 +571,6 @@ struct Trainer<'a> {
 }
 
 impl Trainer<'_> {
-    fn noise(&mut self, rows: usize, cols: usize) -> Tensor<2> {
-        matrix(
-            normals(&mut self.noise_rng, rows * cols),
-            rows,
-            cols,
-            &self.device,
-        )
-    }
-
     fn snapshot(&self, step: u64, tensors: Tensors, eval: Option<EvalPoint>) -> Snapshot {
         Snapshot {
             step,
@@ -532,24 +583,16 @@ impl Trainer<'_> {
     /// The deterministic policy's score over `eval_episodes` seeded episodes.
     fn evaluate(&self, tensors: &Tensors) -> Result<Option<EvalPoint>> {
         let Some(env) = self.env else { return Ok(None) };
-        let actor = Actor::new(self.frame.config.clone(), tensors)
-            .map_err(|e| Error::Inputs(format!("the trained actor: {e}")))?;
-        let policy = Policy::from_actor(actor, "training");
-        let spec = EvaluateSpec {
+        let c = self.config;
+        score(
             env,
-            episodes: self.config.eval_episodes,
-            seed: self.config.seed,
-        };
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(self.eval_threads)
-            .build()
-            .map_err(|e| Error::Threads(e.to_string()))?;
-        let r = pool.install(|| evaluate(&spec, &policy, &NoProgress))?;
-        Ok(Some(EvalPoint {
-            return_mean: r.ret.mean,
-            return_std: r.ret.std,
-            normalized_score: r.normalized_score.map(|s| s.mean),
-        }))
+            &self.frame.config,
+            tensors,
+            c.eval_episodes,
+            c.seed,
+            self.eval_threads,
+        )
+        .map(Some)
     }
 
     /// Whether step `s` (1-based) evaluates: every `eval_every`, and the last.
@@ -684,12 +727,6 @@ impl Trainer<'_> {
         self.finish(curve, best, started)
     }
 
-    /// φ and r̂ of (obs, raw action), with feature noise when the penalty's
-    /// features are Monte Carlo.
-    fn phi(&mut self, f: &FeatureMap, obs: Tensor<2>, act: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
-        f.phi_drawing(obs, act, &mut self.noise_rng)
-    }
-
     fn sac(
         &mut self,
         mut f: FeatureMap,
@@ -702,14 +739,21 @@ impl Trainer<'_> {
         let c = self.config;
         let ad = self.real.act_dim;
         let mut critic_rng = rng(c.seed, stream::CRITIC_INIT);
-        let mut critics = Critics::init(f.dim(), &c.critic_hidden, &mut critic_rng, &self.device);
-        let mut target = critics.frozen();
-        let mut log_alpha = LogAlpha::new(c.init_temperature, &self.device);
-        let (mut actor_opt, mut critic_opt, mut alpha_opt) =
-            (adam().init(), adam().init(), adam().init());
-        let target_entropy = c.target_entropy.unwrap_or(-(ad as f64));
+        let critics =
+            Critics::on_features(f.dim(), &c.critic_hidden, &mut critic_rng, &self.device);
         let bootstrap = c.pessimism == Pessimism::PenalisedBootstrap;
-        let beta = c.penalty_weight;
+        let mut learner = Sac::new(critics, c.init_temperature, &self.device);
+        let hp = sac::Hyper {
+            gamma: c.gamma,
+            tau: c.tau,
+            actor_lr: c.actor_lr,
+            critic_lr: c.critic_lr,
+            alpha_lr: c.alpha_lr,
+            target_entropy: c.target_entropy.unwrap_or(-(ad as f64)),
+            reward_b: if bootstrap { -c.penalty_weight } else { 0.0 },
+            next_b: if bootstrap { -c.penalty_weight } else { 0.0 },
+            actor_b: if bootstrap { c.penalty_weight } else { 0.0 },
+        };
         let rollouts = c.pessimism == Pessimism::ModelRollouts;
         if rollouts {
             self.model_buffer = Some(Table::ring(self.real.obs_dim, ad, c.model_buffer));
@@ -757,67 +801,16 @@ impl Trainer<'_> {
                 &mut self.batch_rng,
                 &self.device,
             );
-            let alpha = log_alpha.value.val().exp().detach().reshape([1, 1]);
-
-            // Targets (no gradient).
-            let eps = self.noise(c.batch_size, ad);
-            let next = self.actor.sample(self.frame.norm(b.next_obs.clone()), eps);
-            let (next_a, next_logp) = (next.action.detach(), next.log_prob.detach());
-            let (phi_n, r_n) = self.phi(&f, b.next_obs, self.frame.raw(next_a));
-            let (phi_n, r_n) = (phi_n.detach(), r_n.detach());
-            let mut v = target.min(phi_n.clone(), r_n) - alpha.clone() * next_logp;
-            let (phi, r_hat) = self.phi(&f, b.obs.clone(), b.act);
-            let (phi, r_hat) = (phi.detach(), r_hat.detach());
-            let b_data = f.penalty(phi.clone()).detach();
-            let mut reward = b.reward;
-            if bootstrap {
-                v = v - f.penalty(phi_n) * beta;
-                reward = reward - b_data.clone() * beta;
-            }
-            let y = (reward + b.not_done * v * c.gamma).detach();
-
-            // Critics.
-            let (q1, q2) = critics.forward(phi, r_hat);
-            let q_mean = scalar(q1.clone().detach().mean())?;
-            let critic_loss = (q1 - y.clone()).square().mean() + (q2 - y).square().mean();
-            let grads = GradientsParams::from_grads(critic_loss.backward(), &critics);
-            let critic_l = scalar(critic_loss.detach())? / 2.0;
-            critics = critic_opt.step(c.critic_lr, critics, grads);
-
-            // Actor.
-            let eps = self.noise(c.batch_size, ad);
-            let draw = self.actor.sample(self.frame.norm(b.obs.clone()), eps);
-            let (phi_pi, r_pi) = self.phi(&f, b.obs, self.frame.raw(draw.action));
-            let frozen = critics.frozen();
-            let b_pi = f.penalty(phi_pi.clone());
-            let mut actor_loss = alpha * draw.log_prob.clone() - frozen.min(phi_pi, r_pi);
-            if bootstrap {
-                actor_loss = actor_loss + b_pi.clone() * beta;
-            }
-            let actor_loss = actor_loss.mean();
-            let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
-            let actor_l = scalar(actor_loss.detach())?;
-            self.actor = actor_opt.step(c.actor_lr, self.actor.clone(), grads);
-
-            // Temperature.
-            let logp = draw.log_prob.detach();
-            let alpha_loss = (log_alpha.value.val().reshape([1, 1]) * (logp + target_entropy))
-                .mean()
-                .neg();
-            let grads = GradientsParams::from_grads(alpha_loss.backward(), &log_alpha);
-            log_alpha = alpha_opt.step(c.alpha_lr, log_alpha, grads);
-
-            target = target.soft_update(&critics, c.tau);
-            let alpha_v = scalar(log_alpha.value.val().exp().detach())?;
-            window.add([
-                critic_l,
-                actor_l,
-                alpha_v,
-                q_mean,
-                scalar(b_data.mean())?,
-                scalar(b_pi.detach().mean())?,
-                latent_elbo,
-            ]);
+            let [critic, actor, alpha, q, b_data, b_pi] = learner.update(
+                &mut self.actor,
+                &self.frame,
+                b,
+                &f,
+                &hp,
+                &mut self.noise_rng,
+                &self.device,
+            )?;
+            window.add([critic, actor, alpha, q, b_data, b_pi, latent_elbo]);
             self.after_step(s, &mut window, true, &mut curve, &mut best, task, started)?;
         }
         self.finish(curve, best, started)

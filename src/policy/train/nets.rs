@@ -1,9 +1,9 @@
 //! The networks `train` optimises, as burn modules: the tanh-Gaussian
 //! actor (exported in the policy directory format, [`crate::policy::format`])
-//! and the twin critics on φ (DESIGN.md 2.4):
+//! and the twin critics, on φ (DESIGN.md 2.4):
 //! Q(s,a) = w₀ r̂(s,a) + w₁ᵀφ(s,a) + MLP(φ(s,a)), where MLP is
 //! `critic_hidden` ReLU layers and a scalar output (with one hidden layer it
-//! is the paper's w₂ᵀσ(W₃ᵀφ)). Weights start as PyTorch's `nn.Linear`
+//! is the paper's w₂ᵀσ(W₃ᵀφ)), or on (s, a) for plain SAC (the MLP alone). Weights start as PyTorch's `nn.Linear`
 //! default, drawn from the run's seeded generator.
 
 use std::collections::BTreeMap;
@@ -109,33 +109,49 @@ impl ActorNet {
     }
 }
 
-/// One critic: w₀ r̂ + w₁ᵀφ + MLP(φ).
+/// The linear terms of a critic on φ: w₀ r̂ + w₁ᵀφ.
 #[derive(Module, Debug)]
-pub struct QNet {
+pub struct LinearTerms {
     /// w₀ (1 → 1, no bias).
     pub reward: Linear,
     /// w₁ (m → 1, no bias).
     pub linear: Linear,
-    /// φ → hidden… → 1.
+}
+
+/// One critic: MLP(x) on its input x, plus w₀ r̂ + w₁ᵀx for a critic on φ
+/// (`train`); a critic on x = (s, a) (`online`) is the MLP alone.
+#[derive(Module, Debug)]
+pub struct QNet {
+    pub terms: Option<LinearTerms>,
+    /// x → hidden… → 1.
     pub mlp: Mlp,
 }
 
 impl QNet {
-    fn init(m: usize, hidden: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
+    fn init(m: usize, hidden: &[usize], terms: bool, rng: &mut impl Rng, device: &Device) -> Self {
         let no_bias = |mut l: Linear| {
             l.bias = None;
             l
         };
-        QNet {
+        let terms = terms.then(|| LinearTerms {
             reward: no_bias(net::uniform_linear(rng, 1, 1, device)),
             linear: no_bias(net::uniform_linear(rng, m, 1, device)),
+        });
+        QNet {
+            terms,
             mlp: net::mlp(rng, &net::widths(m, hidden, Some(1)), device),
         }
     }
 
-    /// Q `[B, 1]` from φ `[B, m]` and r̂ `[B, 1]`.
-    pub fn forward(&self, phi: Tensor<2>, r_hat: Tensor<2>) -> Tensor<2> {
-        self.reward.forward(r_hat) + self.linear.forward(phi.clone()) + self.mlp.forward(phi, false)
+    /// Q `[B, 1]` from x `[B, m]` and r̂ `[B, 1]` (unused without the
+    /// linear terms).
+    pub fn forward(&self, x: Tensor<2>, r_hat: Tensor<2>) -> Tensor<2> {
+        match &self.terms {
+            Some(t) => {
+                t.reward.forward(r_hat) + t.linear.forward(x.clone()) + self.mlp.forward(x, false)
+            }
+            None => self.mlp.forward(x, false),
+        }
     }
 }
 
@@ -147,24 +163,33 @@ pub struct Critics {
 }
 
 impl Critics {
-    pub fn init(m: usize, hidden: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
+    /// Critics on φ of dimension `m`: w₀ r̂ + w₁ᵀφ + MLP(φ).
+    pub fn on_features(m: usize, hidden: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
         Critics {
-            q1: QNet::init(m, hidden, rng, device),
-            q2: QNet::init(m, hidden, rng, device),
+            q1: QNet::init(m, hidden, true, rng, device),
+            q2: QNet::init(m, hidden, true, rng, device),
+        }
+    }
+
+    /// Critics on an input of `dim` values (the MLP alone).
+    pub fn on_input(dim: usize, hidden: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
+        Critics {
+            q1: QNet::init(dim, hidden, false, rng, device),
+            q2: QNet::init(dim, hidden, false, rng, device),
         }
     }
 
     /// (Q₁, Q₂), `[B, 1]` each.
-    pub fn forward(&self, phi: Tensor<2>, r_hat: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+    pub fn forward(&self, x: Tensor<2>, r_hat: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         (
-            self.q1.forward(phi.clone(), r_hat.clone()),
-            self.q2.forward(phi, r_hat),
+            self.q1.forward(x.clone(), r_hat.clone()),
+            self.q2.forward(x, r_hat),
         )
     }
 
     /// min(Q₁, Q₂), `[B, 1]`.
-    pub fn min(&self, phi: Tensor<2>, r_hat: Tensor<2>) -> Tensor<2> {
-        let (a, b) = self.forward(phi, r_hat);
+    pub fn min(&self, x: Tensor<2>, r_hat: Tensor<2>) -> Tensor<2> {
+        let (a, b) = self.forward(x, r_hat);
         a.min_pair(b)
     }
 
@@ -176,8 +201,13 @@ impl Critics {
     /// Polyak averaging: τ·online + (1 − τ)·self, frozen.
     pub fn soft_update(self, online: &Critics, tau: f64) -> Critics {
         let q = |t: QNet, o: &QNet| QNet {
-            reward: lerp_linear(t.reward, &o.reward, tau),
-            linear: lerp_linear(t.linear, &o.linear, tau),
+            terms: match (t.terms, &o.terms) {
+                (Some(t), Some(o)) => Some(LinearTerms {
+                    reward: lerp_linear(t.reward, &o.reward, tau),
+                    linear: lerp_linear(t.linear, &o.linear, tau),
+                }),
+                _ => None,
+            },
             mlp: lerp_mlp(t.mlp, &o.mlp, tau),
         };
         Critics {

@@ -201,8 +201,8 @@ fn monte_carlo_features_average_to_the_closed_form() {
 #[test]
 fn soft_update_is_a_polyak_average() {
     let d = cpu();
-    let a = Critics::init(6, &[4], &mut ChaCha8Rng::seed_from_u64(1), &d);
-    let b = Critics::init(6, &[4], &mut ChaCha8Rng::seed_from_u64(2), &d);
+    let a = Critics::on_features(6, &[4], &mut ChaCha8Rng::seed_from_u64(1), &d);
+    let b = Critics::on_features(6, &[4], &mut ChaCha8Rng::seed_from_u64(2), &d);
     let w = |c: &Critics| read(c.q1.mlp.layers[0].weight.val()).unwrap();
     let (wa, wb) = (w(&a), w(&b));
     let mixed = a.soft_update(&b, 0.25);

@@ -1,0 +1,159 @@
+//! One soft actor-critic update (twin critics, target critics, automatic
+//! temperature), shared by `train`, whose critics read φ(s,a) and whose
+//! targets carry the penalty b, and by `online`, whose critics read (s, a).
+//! What the critics read is a [`CriticInput`]; everything else is the same
+//! code.
+
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor};
+use rand_chacha::ChaCha8Rng;
+
+use super::nets::{ActorNet, Critics, LogAlpha};
+use super::{Batch, Frame, Result, adam, normals, scalar};
+use crate::model::elbo::matrix;
+
+/// What the critics read of (s, a).
+pub trait CriticInput {
+    /// The critic input and r̂ of (obs, raw action), `[B, in]` and `[B, 1]`;
+    /// random draws (Monte Carlo features) come from `rng`.
+    fn encode(
+        &self,
+        obs: Tensor<2>,
+        act: Tensor<2>,
+        rng: &mut ChaCha8Rng,
+    ) -> (Tensor<2>, Tensor<2>);
+
+    /// b `[B, 1]` of an encoded input.
+    fn penalty(&self, x: Tensor<2>) -> Tensor<2>;
+}
+
+/// The numbers of one update.
+#[derive(Debug, Clone, Copy)]
+pub struct Hyper {
+    pub gamma: f64,
+    pub tau: f64,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    pub alpha_lr: f64,
+    pub target_entropy: f64,
+    /// How b enters: y = r + `reward_b`·b(s,a) + γ(1−d)(min Q̄(s',a') +
+    /// `next_b`·b(s',a') − α log π(a'|s')), and the actor minimises
+    /// α log π − Q + `actor_b`·b(s,π(s)). The penalised bootstrap of `train`
+    /// is (−β, −β, β); plain SAC is all zeros (b is then only logged).
+    pub reward_b: f64,
+    pub next_b: f64,
+    pub actor_b: f64,
+}
+
+/// The means of one update: critic loss (per critic), actor loss, α after
+/// the update, mean Q₁ of the batch, mean b at the batch's and at the
+/// policy's actions.
+pub type Losses = [f64; 6];
+
+/// The learner's state besides the actor: critics, their targets, log α and
+/// the three Adam optimisers.
+pub struct Sac {
+    pub critics: Critics,
+    pub target: Critics,
+    pub log_alpha: LogAlpha,
+    pub actor_opt: ModuleOptimizer,
+    pub critic_opt: ModuleOptimizer,
+    pub alpha_opt: ModuleOptimizer,
+}
+
+impl Sac {
+    pub fn new(critics: Critics, init_temperature: f64, device: &Device) -> Sac {
+        Sac {
+            target: critics.frozen(),
+            critics,
+            log_alpha: LogAlpha::new(init_temperature, device),
+            actor_opt: adam().init(),
+            critic_opt: adam().init(),
+            alpha_opt: adam().init(),
+        }
+    }
+
+    /// One update of the critics, the actor and α on `b`, then the targets.
+    /// The policy noise and the input's draws come from `noise`, in a fixed
+    /// order, so the same generator state gives the same update.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn update(
+        &mut self,
+        actor: &mut ActorNet,
+        frame: &Frame,
+        b: Batch,
+        input: &impl CriticInput,
+        hp: &Hyper,
+        noise: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> Result<Losses> {
+        let rows = b.obs.dims()[0];
+        let ad = b.act.dims()[1];
+        let alpha = self.log_alpha.value.val().exp().detach().reshape([1, 1]);
+
+        // Targets (no gradient).
+        let e = matrix(normals(noise, rows * ad), rows, ad, device);
+        let next = actor.sample(frame.norm(b.next_obs.clone()), e);
+        let (next_a, next_logp) = (next.action.detach(), next.log_prob.detach());
+        let (x_n, r_n) = input.encode(b.next_obs, frame.raw(next_a), noise);
+        let (x_n, r_n) = (x_n.detach(), r_n.detach());
+        let mut v = self.target.min(x_n.clone(), r_n) - alpha.clone() * next_logp;
+        let (x, r_hat) = input.encode(b.obs.clone(), b.act, noise);
+        let (x, r_hat) = (x.detach(), r_hat.detach());
+        let b_data = input.penalty(x.clone()).detach();
+        let mut reward = b.reward;
+        if hp.next_b != 0.0 {
+            v = v + input.penalty(x_n) * hp.next_b;
+        }
+        if hp.reward_b != 0.0 {
+            reward = reward + b_data.clone() * hp.reward_b;
+        }
+        let y = (reward + b.not_done * v * hp.gamma).detach();
+
+        // Critics.
+        let (q1, q2) = self.critics.forward(x, r_hat);
+        let q_mean = scalar(q1.clone().detach().mean())?;
+        let critic_loss = (q1 - y.clone()).square().mean() + (q2 - y).square().mean();
+        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
+        let critic_l = scalar(critic_loss.detach())? / 2.0;
+        self.critics = self
+            .critic_opt
+            .step(hp.critic_lr, self.critics.clone(), grads);
+
+        // Actor.
+        let e = matrix(normals(noise, rows * ad), rows, ad, device);
+        let draw = actor.sample(frame.norm(b.obs.clone()), e);
+        let (x_pi, r_pi) = input.encode(b.obs, frame.raw(draw.action), noise);
+        let frozen = self.critics.frozen();
+        let b_pi = input.penalty(x_pi.clone());
+        let mut actor_loss = alpha * draw.log_prob.clone() - frozen.min(x_pi, r_pi);
+        if hp.actor_b != 0.0 {
+            actor_loss = actor_loss + b_pi.clone() * hp.actor_b;
+        }
+        let actor_loss = actor_loss.mean();
+        let grads = GradientsParams::from_grads(actor_loss.backward(), &*actor);
+        let actor_l = scalar(actor_loss.detach())?;
+        *actor = self.actor_opt.step(hp.actor_lr, actor.clone(), grads);
+
+        // Temperature.
+        let logp = draw.log_prob.detach();
+        let alpha_loss = (self.log_alpha.value.val().reshape([1, 1]) * (logp + hp.target_entropy))
+            .mean()
+            .neg();
+        let grads = GradientsParams::from_grads(alpha_loss.backward(), &self.log_alpha);
+        self.log_alpha = self
+            .alpha_opt
+            .step(hp.alpha_lr, self.log_alpha.clone(), grads);
+
+        self.target = self.target.clone().soft_update(&self.critics, hp.tau);
+        let alpha_v = scalar(self.log_alpha.value.val().exp().detach())?;
+        Ok([
+            critic_l,
+            actor_l,
+            alpha_v,
+            q_mean,
+            scalar(b_data.mean())?,
+            scalar(b_pi.detach().mean())?,
+        ])
+    }
+}
