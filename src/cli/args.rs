@@ -63,6 +63,8 @@ pub enum Command {
     Train(TrainArgs),
     /// Learn a policy by acting in a MuJoCo environment (SAC), with checkpoints and its replay buffer as a dataset; resumes a stopped run.
     Online(OnlineArgs),
+    /// Run pipelines and compare their results with the committed baselines (reports/baseline/); `--update` rewrites them.
+    Regress(RegressArgs),
 }
 
 #[derive(Debug, Args)]
@@ -266,4 +268,16 @@ pub struct OnlineArgs {
     /// The run directory (checkpoints/, policy/, best/, replay.parquet, online.json, curve.csv); a directory holding this run resumes it.
     #[arg(short, long)]
     pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct RegressArgs {
+    /// Pipeline files (default: pipelines/ci-*.toml).
+    pub pipelines: Vec<PathBuf>,
+    /// Where the baselines are (one `<pipeline name>.json` each).
+    #[arg(long, default_value = "reports/baseline")]
+    pub baseline_dir: PathBuf,
+    /// Write the run's results as the new baselines (keeping their tolerances) instead of checking.
+    #[arg(long)]
+    pub update: bool,
 }

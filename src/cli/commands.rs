@@ -10,7 +10,7 @@ use anyhow::{Context as _, Result};
 
 use super::args::{
     Cli, CollectArgs, Command, EvaluateArgs, FitArgs, Global, IngestArgs, InspectArgs, OnlineArgs,
-    PenaltyArgs, PenaltyCommand, PenaltyQueryArgs, RunArgs, TrainArgs,
+    PenaltyArgs, PenaltyCommand, PenaltyQueryArgs, RegressArgs, RunArgs, TrainArgs,
 };
 use super::progress::Bars;
 
@@ -18,6 +18,11 @@ use super::progress::Bars;
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
 pub struct UsageError(pub String);
+
+/// Results that moved beyond their baseline (exit code 1).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct RegressionError(pub String);
 
 pub fn dispatch(cli: Cli) -> Result<()> {
     let g = cli.global;
@@ -32,6 +37,7 @@ pub fn dispatch(cli: Cli) -> Result<()> {
         Command::Penalty(a) => penalty(&g, &bars, a),
         Command::Train(a) => train(&g, &bars, a),
         Command::Online(a) => online(&g, &bars, a),
+        Command::Regress(a) => regress(&g, &bars, a),
     }
 }
 
@@ -166,17 +172,32 @@ pub fn inspection_text(i: &Inspection) -> String {
 }
 
 fn run(g: &Global, bars: &Bars, a: RunArgs) -> Result<()> {
-    let spec = crate::pipeline::load(&a.pipeline)?;
+    run_pipeline(g, bars, &a.pipeline, a.explain, &a.force, a.report_dir)?;
+    Ok(())
+}
+
+/// Runs a pipeline through the cache, printing each stage, and writes its
+/// report (default `reports/<name>`); returns the spec's name and the
+/// stages' outcomes.
+fn run_pipeline(
+    g: &Global,
+    bars: &Bars,
+    pipeline: &Path,
+    explain: bool,
+    force: &[String],
+    report_dir: Option<PathBuf>,
+) -> Result<(String, Vec<crate::pipeline::StageOutcome>)> {
+    let spec = crate::pipeline::load(pipeline)?;
     let opts = crate::pipeline::RunOptions {
         cache_dir: g.cache_dir.clone(),
-        explain: a.explain,
-        force: a.force,
+        explain,
+        force: force.to_vec(),
     };
     let mut on_event = |e: crate::pipeline::Event<'_>| match e {
         crate::pipeline::Event::Started { name, why } => {
             if !g.quiet && !g.json {
                 eprintln!("running {name}");
-                if a.explain {
+                if explain {
                     for w in why {
                         eprintln!("  because {w}");
                     }
@@ -209,15 +230,74 @@ fn run(g: &Global, bars: &Bars, a: RunArgs) -> Result<()> {
         }
     };
     let outcomes = crate::pipeline::run(&spec, &crate::stages::build, &opts, bars, &mut on_event)?;
-    let dir = a
-        .report_dir
-        .unwrap_or_else(|| PathBuf::from("reports").join(&spec.name));
+    let dir = report_dir.unwrap_or_else(|| PathBuf::from("reports").join(&spec.name));
     let report = crate::report::write_pipeline_report(&dir, &spec.name, &outcomes)
         .with_context(|| format!("writing the report into {}", dir.display()))?;
     if g.json {
         println!("{}", serde_json::json!({"type": "report", "path": report}));
     } else {
         println!("report: {}", report.display());
+    }
+    Ok((spec.name, outcomes))
+}
+
+/// `lvrep regress`: each pipeline run, its numbers compared with its
+/// committed baseline (or, with `--update`, written as the new baseline).
+fn regress(g: &Global, bars: &Bars, a: RegressArgs) -> Result<()> {
+    use crate::report::regress;
+    let pipelines = if a.pipelines.is_empty() {
+        expand_inputs(&["pipelines/ci-*.toml".to_string()])?
+    } else {
+        a.pipelines.clone()
+    };
+    let mut moved = Vec::new();
+    for p in &pipelines {
+        let (name, outcomes) = run_pipeline(g, bars, p, false, &[], None)?;
+        let now = regress::metrics(&outcomes);
+        let path = regress::baseline_path(&a.baseline_dir, &name);
+        let old = regress::load(&path)?;
+        if a.update {
+            let new = regress::updated(&name, old.as_ref(), &now);
+            regress::save(&path, &new)?;
+            println!(
+                "{name}: wrote {} metrics to {}",
+                new.metrics.len(),
+                path.display()
+            );
+            continue;
+        }
+        let Some(old) = old else {
+            return Err(UsageError(format!(
+                "{}: no baseline for pipeline {name} (`lvrep regress --update` writes one; review its diff)",
+                path.display()
+            ))
+            .into());
+        };
+        let checks = regress::compare(&old, &now);
+        let bad = checks.iter().filter(|c| !c.ok).count();
+        if g.json {
+            println!(
+                "{}",
+                serde_json::json!({"type": "regress", "pipeline": name, "baseline": path, "checks": checks})
+            );
+        } else {
+            println!(
+                "{name} against {}: {} metrics, {bad} moved\n{}",
+                path.display(),
+                checks.len(),
+                regress::table(&checks)
+            );
+        }
+        if bad > 0 {
+            moved.push(format!("{name} ({bad})"));
+        }
+    }
+    if !moved.is_empty() {
+        return Err(RegressionError(format!(
+            "results moved beyond their baseline's tolerance: {} (if intended, `lvrep regress --update` and review the diff)",
+            moved.join(", ")
+        ))
+        .into());
     }
     Ok(())
 }

@@ -93,6 +93,10 @@ fn exit_code(e: &anyhow::Error) -> u8 {
             Some(e.is_bad_input())
         } else if let Some(e) = cause.downcast_ref::<crate::policy::online::Error>() {
             Some(e.is_bad_input())
+        } else if let Some(e) = cause.downcast_ref::<crate::report::regress::Error>() {
+            Some(e.is_bad_input())
+        } else if cause.is::<commands::RegressionError>() {
+            Some(true)
         } else {
             cause.downcast_ref::<commands::UsageError>().map(|_| true)
         };

@@ -2,6 +2,7 @@
 //! machine-readable `metrics.json`, in `reports/<pipeline>/`.
 
 pub mod plot;
+pub mod regress;
 
 use std::path::{Path, PathBuf};
 

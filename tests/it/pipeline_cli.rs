@@ -180,3 +180,64 @@ fn no_entries(cache: &Path) -> bool {
         .filter_map(|e| e.ok())
         .all(|e| !(e.path().is_dir() && e.file_name().len() == 64))
 }
+
+/// `lvrep regress`: no baseline is an error, `--update` writes one, a rerun
+/// within tolerance passes, and a baseline the results moved away from
+/// fails with exit code 1, printing old against new.
+#[test]
+fn regress_checks_results_against_the_baseline() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    std::fs::create_dir_all(dir.join("pipelines")).unwrap();
+    std::fs::write(
+        dir.join("pipelines/ci-tiny.toml"),
+        format!(
+            "[pipeline]\nname = \"ci-tiny\"\n[stages.data]\nkind = \"ingest\"\ninputs = [\"{}\"]\n\
+             [stages.eval]\nkind = \"evaluate\"\nenv = \"Hopper-v5\"\npolicy = \"random\"\nepisodes = 3\n",
+            root().join("datasets/hopper-random.mcap").display()
+        ),
+    )
+    .unwrap();
+    let e = run_bad(dir, &["regress"]);
+    assert!(e.contains("no baseline for pipeline ci-tiny"), "{e}");
+    let out = lvrep(dir).args(["regress", "--update"]).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let path = dir.join("reports/baseline/ci-tiny.json");
+    let mut base = read_json(&path);
+    assert_eq!(base["metrics"]["data.transitions"]["value"], 22474.0);
+    assert_eq!(base["metrics"]["data.transitions"]["tolerance"], "exact");
+    assert!(base["metrics"]["eval.score"]["value"].is_f64());
+
+    let checks = run_ok(dir, &["regress", "pipelines/ci-tiny.toml"]);
+    assert_eq!(checks["type"], "regress");
+    assert!(
+        checks["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|c| c["ok"] == true)
+    );
+
+    base["metrics"]["data.transitions"]["value"] = serde_json::json!(22475.0);
+    std::fs::write(&path, serde_json::to_string_pretty(&base).unwrap()).unwrap();
+    let out = lvrep(dir).arg("regress").output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("data.transitions"))
+        .expect("the moved metric's line");
+    assert!(
+        line.contains("2.247500e4") && line.contains("2.247400e4") && line.contains("MOVED"),
+        "{line}"
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("ci-tiny (1)") && stderr.contains("--update"),
+        "{stderr}"
+    );
+}
