@@ -63,6 +63,8 @@ pub enum Command {
     Train(TrainArgs),
     /// Learn a policy by acting in a MuJoCo environment (SAC), with checkpoints and its replay buffer as a dataset; resumes a stopped run.
     Online(OnlineArgs),
+    /// Write a dataset (Parquet) as an MCAP log in the transition layout, which `ingest` reads back to the same transitions.
+    Export(ExportArgs),
     /// Run pipelines and compare their results with the committed baselines (reports/baseline/); `--update` rewrites them.
     Regress(RegressArgs),
 }
@@ -280,4 +282,17 @@ pub struct RegressArgs {
     /// Write the run's results as the new baselines (keeping their tolerances) instead of checking.
     #[arg(long)]
     pub update: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// The dataset (Parquet, as `lvrep ingest` writes it).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// The MCAP file to write.
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Message encoding: json, protobuf or cdr.
+    #[arg(long, default_value = "json")]
+    pub encoding: String,
 }

@@ -9,8 +9,8 @@ use crate::dataset::{DropCounts, ReadOptions};
 use anyhow::{Context as _, Result};
 
 use super::args::{
-    Cli, CollectArgs, Command, EvaluateArgs, FitArgs, Global, IngestArgs, InspectArgs, OnlineArgs,
-    PenaltyArgs, PenaltyCommand, PenaltyQueryArgs, RegressArgs, RunArgs, TrainArgs,
+    Cli, CollectArgs, Command, EvaluateArgs, ExportArgs, FitArgs, Global, IngestArgs, InspectArgs,
+    OnlineArgs, PenaltyArgs, PenaltyCommand, PenaltyQueryArgs, RegressArgs, RunArgs, TrainArgs,
 };
 use super::progress::Bars;
 
@@ -38,6 +38,7 @@ pub fn dispatch(cli: Cli) -> Result<()> {
         Command::Train(a) => train(&g, &bars, a),
         Command::Online(a) => online(&g, &bars, a),
         Command::Regress(a) => regress(&g, &bars, a),
+        Command::Export(a) => export(&g, a),
     }
 }
 
@@ -789,5 +790,26 @@ fn online(g: &Global, bars: &Bars, a: OnlineArgs) -> Result<()> {
     );
     println!("best at step {}: {}", r.best_step, score(&r.best));
     println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+/// `lvrep export`: a dataset as an MCAP log.
+fn export(g: &Global, a: ExportArgs) -> Result<()> {
+    let encoding: crate::dataset::mcap_log::Encoding =
+        a.encoding.parse().map_err(|e: String| UsageError(e))?;
+    if !a.data.is_file() {
+        return Err(UsageError(format!("{}: no such dataset file", a.data.display())).into());
+    }
+    let (meta, t) = crate::dataset::parquet::load(&a.data)?;
+    let sha = crate::dataset::ingest::sha256_file(&a.data)?;
+    let r = crate::dataset::mcap_log::export(&a.out, encoding, &meta, &sha, &t)?;
+    if g.json {
+        println!("{}", serde_json::json!({"type": "export", "result": r}));
+    } else {
+        println!(
+            "wrote {} ({} transitions, {} episodes, {})",
+            r.out, r.transitions, r.episodes, r.encoding
+        );
+    }
     Ok(())
 }

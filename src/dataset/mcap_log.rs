@@ -11,6 +11,11 @@
 //! - a metadata record `lvrep.collect` (string map) saying what produced
 //!   the log.
 //!
+//! [`export`] writes a dataset in the same layout (the transition topic, an
+//! empty simulator-state topic, and an `lvrep.export` record naming the
+//! environment), so any dataset can travel as a log that `ingest` reads
+//! back to the same transitions.
+//!
 //! Encodings, with the schema each registers:
 //! - `json`: UTF-8 JSON objects, schema encoding `jsonschema` (draft
 //!   2020-12). Floats are written in their shortest round-trip form (float32
@@ -45,6 +50,8 @@ pub const TRANSITION_TOPIC: &str = DEFAULT_TOPIC;
 pub const SIM_STATE_TOPIC: &str = "/lvrep/sim_state";
 /// The name of the metadata record describing the log.
 pub const METADATA_NAME: &str = "lvrep.collect";
+/// The name of the metadata record of an exported dataset.
+pub const EXPORT_METADATA_NAME: &str = "lvrep.export";
 
 /// A message encoding of the log.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -411,12 +418,22 @@ impl LogWriter {
         encoding: Encoding,
         metadata: BTreeMap<String, String>,
     ) -> Result<LogWriter> {
+        Self::create_with_record(path, encoding, METADATA_NAME, metadata)
+    }
+
+    /// [`LogWriter::create`] with the metadata record named `record`.
+    fn create_with_record(
+        path: &Path,
+        encoding: Encoding,
+        record: &str,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<LogWriter> {
         let encoder = Encoder::new(encoding)?;
         let mut w = McapWriter::create(path, &format!("lvrep {}", crate::VERSION))?;
         let (ts, ss) = schemas(encoding);
         let transition = w.add_channel(TRANSITION_TOPIC, encoding.name(), Some(&ts))?;
         let sim_state = w.add_channel(SIM_STATE_TOPIC, encoding.name(), Some(&ss))?;
-        w.metadata(METADATA_NAME, metadata)?;
+        w.metadata(record, metadata)?;
         Ok(LogWriter {
             w,
             encoder,
@@ -455,6 +472,62 @@ impl LogWriter {
     pub fn finish(self) -> Result<PathBuf> {
         self.w.finish()
     }
+}
+
+/// What [`export`] wrote.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ExportReport {
+    pub out: String,
+    pub transitions: u64,
+    pub episodes: u64,
+    pub encoding: Encoding,
+    pub env: Option<String>,
+}
+
+/// Writes the dataset `t` (with its metadata `meta`) as a log at `out`:
+/// one transition message per row, in row order, at the row's timestamp
+/// (its row index in nanoseconds when it has none), and the `lvrep.export`
+/// record naming the environment and the dataset it came from.
+pub fn export(
+    out: &Path,
+    encoding: Encoding,
+    meta: &super::DatasetMeta,
+    source_sha256: &str,
+    t: &super::Transitions,
+) -> Result<ExportReport> {
+    let mut metadata = BTreeMap::from([
+        ("source_sha256".to_string(), source_sha256.to_string()),
+        ("lvrep_version".to_string(), crate::VERSION.to_string()),
+    ]);
+    if let Some(env) = &meta.env {
+        metadata.insert("env".into(), env.clone());
+    }
+    let mut log = LogWriter::create_with_record(out, encoding, EXPORT_METADATA_NAME, metadata)?;
+    let (od, ad) = (t.obs_dim, t.act_dim);
+    for i in 0..t.len() {
+        let time = t.timestamp_ns[i].map_or(i as u64, |ns| ns.max(0) as u64);
+        log.transition(
+            time,
+            &TransitionMsg {
+                episode: t.episode[i],
+                step: t.step[i],
+                obs: &t.obs[i * od..(i + 1) * od],
+                action: &t.action[i * ad..(i + 1) * ad],
+                reward: t.reward[i],
+                next_obs: &t.next_obs[i * od..(i + 1) * od],
+                terminated: t.terminated[i],
+                truncated: t.truncated[i],
+            },
+        )?;
+    }
+    let path = log.finish()?;
+    Ok(ExportReport {
+        out: path.display().to_string(),
+        transitions: t.len() as u64,
+        episodes: t.episode_count(),
+        encoding,
+        env: meta.env.clone(),
+    })
 }
 
 /// The `lvrep.collect` metadata record of an MCAP file, if it has one

@@ -242,12 +242,15 @@ pub fn read(path: &Path, opts: &ReadOptions, progress: &dyn Progress) -> Result<
             ),
         ));
     }
-    // A log `lvrep collect` wrote names its environment in its metadata
-    // record; a log without one (or with an unreadable summary) names none.
-    let env = stats
-        .metadata
-        .get(super::mcap_log::METADATA_NAME)
-        .and_then(|m| m.get("env").cloned());
+    // A log `lvrep collect` (or `lvrep export`) wrote names its environment
+    // in its metadata record; a log without one (or with an unreadable
+    // summary) names none.
+    let env = [
+        super::mcap_log::METADATA_NAME,
+        super::mcap_log::EXPORT_METADATA_NAME,
+    ]
+    .iter()
+    .find_map(|name| stats.metadata.get(*name)?.get("env").cloned());
     Ok(Ingested {
         transitions,
         dropped,

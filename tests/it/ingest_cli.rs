@@ -439,3 +439,58 @@ fn inspect_reports_counts_and_statistics() {
         "{text}"
     );
 }
+
+/// `lvrep export` writes a dataset as a log that `ingest` reads back to the
+/// same transitions (timestamps and environment included), in every
+/// encoding.
+#[test]
+fn export_then_ingest_gives_the_same_dataset() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let log = root().join("datasets/hopper-random.mcap");
+    run_ok(
+        dir,
+        &["ingest", log.to_str().unwrap(), "--out", "a.parquet"],
+    );
+    let (meta, a) = lvrep::dataset::parquet::load(&dir.join("a.parquet")).unwrap();
+    assert_eq!(meta.env.as_deref(), Some("Hopper-v5"));
+    for encoding in ["json", "protobuf", "cdr"] {
+        let mcap = format!("a-{encoding}.mcap");
+        let r = run_ok(
+            dir,
+            &[
+                "export",
+                "--data",
+                "a.parquet",
+                "--encoding",
+                encoding,
+                "--out",
+                &mcap,
+            ],
+        );
+        assert_eq!(r["result"]["transitions"], a.len());
+        let back = format!("b-{encoding}.parquet");
+        run_ok(dir, &["ingest", &mcap, "--out", &back]);
+        let (meta_b, b) = lvrep::dataset::parquet::load(&dir.join(&back)).unwrap();
+        assert_eq!(meta_b.env.as_deref(), Some("Hopper-v5"));
+        assert!(a == b, "{encoding}: the round trip changed the transitions");
+    }
+    let e = run_bad(
+        dir,
+        &[
+            "export",
+            "--data",
+            "a.parquet",
+            "--encoding",
+            "xml",
+            "--out",
+            "x.mcap",
+        ],
+    );
+    assert!(e.contains("unknown encoding `xml`"), "{e}");
+    let e = run_bad(
+        dir,
+        &["export", "--data", "missing.parquet", "--out", "x.mcap"],
+    );
+    assert!(e.contains("missing.parquet: no such dataset file"), "{e}");
+}
