@@ -5,7 +5,7 @@ CARGO ?= cargo
 VENV := .venv
 export LVREP_PYTHON := $(abspath $(VENV))/bin/python
 
-.PHONY: demo test setup setup-system setup-python build lint bench-ingest bench-env bench-learn clean-cache
+.PHONY: demo test setup setup-system setup-python build lint datasets bench-ingest bench-env bench-learn clean-cache
 
 # Debian packages, then MuJoCo 3.17.0 and Gymnasium's model XML from PyPI
 # wheels into .deps/ (the build links and embeds them, so before any cargo).
@@ -34,6 +34,11 @@ lint: setup-system
 ## Everything CI runs: formatting, lints, unit and integration tests (with the Python peers).
 test: setup lint
 	$(CARGO) test --locked
+
+## Regenerate the dataset suite (datasets/suite.toml) and check every file against its manifest's SHA-256.
+## `scripts/datasets.py --write` rewrites them; `--size large` makes the large versions into datasets/large/.
+datasets: build setup-python
+	$(VENV)/bin/python scripts/datasets.py
 
 ## Throughput of MCAP -> Parquet against the Python mcap + pyarrow script; writes reports/bench/ingest.json.
 bench-ingest: setup

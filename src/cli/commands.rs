@@ -161,6 +161,9 @@ pub fn inspection_text(i: &Inspection) -> String {
         "", "mean", "std", "min", "max"
     );
     s += &stats_row("return", &i.episode_return);
+    if let Some(score) = i.normalized_score {
+        s += &format!("  D4RL normalised score of the mean return: {score:.1}\n");
+    }
     s += &stats_row("length", &i.episode_length);
     s += &stats_row("reward", &i.reward);
     for (k, st) in i.obs.iter().enumerate() {

@@ -36,6 +36,9 @@ pub struct Inspection {
     pub action: Vec<Stats>,
     pub reward: Stats,
     pub episode_return: Stats,
+    /// The D4RL normalised score of the mean episode return, when the
+    /// dataset names an environment with reference returns.
+    pub normalized_score: Option<f64>,
     pub episode_length: Stats,
 }
 
@@ -140,6 +143,12 @@ pub fn inspect(path: &Path) -> Result<Inspection> {
         )
         .collect()?;
 
+    let episode_return = get_stats(&per_episode, "return")?;
+    let normalized_score = meta
+        .as_ref()
+        .and_then(|m| m.env.as_deref())
+        .and_then(crate::sim::score::reference)
+        .map(|r| r.normalize(episode_return.mean));
     Ok(Inspection {
         path: path.display().to_string(),
         bytes,
@@ -160,7 +169,8 @@ pub fn inspect(path: &Path) -> Result<Inspection> {
             .map(|i| get_stats(&totals, &format!("action{i}")))
             .collect::<Result<_>>()?,
         reward: get_stats(&totals, "reward")?,
-        episode_return: get_stats(&per_episode, "return")?,
+        episode_return,
+        normalized_score,
         episode_length: get_stats(&per_episode, "length")?,
     })
 }

@@ -50,6 +50,8 @@ impl McapWriter {
         let tmp = tempfile::Builder::new()
             .prefix(".lvrep-tmp-")
             .suffix(".mcap")
+            // 0666 before the umask, as any new file (not a temp file's 0600).
+            .permissions(super::world_readable())
             .tempfile_in(dir)
             .map_err(|e| Error::io(dir, e))?;
         let (file, tmp) = tmp.into_parts();
