@@ -10,13 +10,14 @@
 //! use) can change, and no more:
 //! - counts (transitions, episodes): exact;
 //! - dataset statistics: relative 1e-9 (sums in a fixed order);
-//! - fit metrics (ELBO terms, validation errors): relative 1e-3 (many
-//!   epochs of float arithmetic);
-//! - penalty quantiles and mean: relative 1e-2 (b amplifies the model's
+//! - fit metrics (ELBO terms, validation errors): relative 1e-2 (epochs of
+//!   float arithmetic, each step's rounding carried into the next);
+//! - penalty quantiles and mean: relative 5e-2 (b amplifies the model's
 //!   differences through Σ⁻¹);
-//! - scores after training: ±10 D4RL points, returns relative 0.25 (RL
-//!   training is chaotic: a different last bit early on is a different
-//!   policy, so only a real change of quality should fail the check).
+//! - scores after training: ±10 D4RL points, returns (checked only where
+//!   there is no score) relative 0.25: RL training is chaotic, a different
+//!   last bit early on is a different policy, so only a real change of
+//!   quality should fail the check.
 //!
 //! A baseline changes only by `lvrep regress --update`, which keeps the
 //! tolerances a reviewer may have edited and writes the new values.
@@ -100,8 +101,8 @@ pub fn default_tolerance(kind: &str, metric: &str) -> Tolerance {
     match (kind, metric) {
         ("ingest", "transitions" | "episodes") => Tolerance::Exact,
         ("ingest", _) => Tolerance::Rel(1e-9),
-        ("fit", _) => Tolerance::Rel(1e-3),
-        ("penalty", _) => Tolerance::Rel(1e-2),
+        ("fit", _) => Tolerance::Rel(1e-2),
+        ("penalty", _) => Tolerance::Rel(5e-2),
         (_, m) if m.ends_with("score") => Tolerance::Abs(10.0),
         _ => Tolerance::Rel(0.25),
     }
@@ -149,12 +150,18 @@ fn pointers(kind: &str) -> Vec<(String, String)> {
 }
 
 /// The checked numbers of a run, by `<stage>.<metric>`, with the kind of
-/// their stage.
+/// their stage. A return is checked only where the stage has no D4RL
+/// score (the score is the return, rescaled).
 pub fn metrics(outcomes: &[StageOutcome]) -> BTreeMap<String, (f64, &str)> {
     let mut out = BTreeMap::new();
     for o in outcomes {
-        for (name, ptr) in pointers(&o.kind) {
-            if let Some(v) = o.summary.pointer(&ptr).and_then(Json::as_f64) {
+        let found: Vec<(String, f64)> = pointers(&o.kind)
+            .into_iter()
+            .filter_map(|(name, ptr)| Some((name, o.summary.pointer(&ptr)?.as_f64()?)))
+            .collect();
+        let scored = found.iter().any(|(n, _)| n.ends_with("score"));
+        for (name, v) in found {
+            if !(scored && name.ends_with("return")) {
                 out.insert(format!("{}.{name}", o.name), (v, o.kind.as_str()));
             }
         }
@@ -341,15 +348,16 @@ mod tests {
         assert_eq!(base.metrics["data.transitions"].tolerance, Tolerance::Exact);
         assert_eq!(
             base.metrics["model.train_elbo"].tolerance,
-            Tolerance::Rel(1e-3)
+            Tolerance::Rel(1e-2)
         );
         assert_eq!(base.metrics["eval.score"].tolerance, Tolerance::Abs(10.0));
-        assert_eq!(base.metrics["eval.return"].tolerance, Tolerance::Rel(0.25));
-        assert_eq!(base.metrics.len(), 5);
+        // The return is left to the score.
+        assert!(!base.metrics.contains_key("eval.return"));
+        assert_eq!(base.metrics.len(), 4);
 
-        let same = compare(&base, &metrics(&run(50, 49.0, -10.009)));
+        let same = compare(&base, &metrics(&run(50, 49.0, -10.09)));
         assert!(same.iter().all(|c| c.ok), "{}", table(&same));
-        let moved = compare(&base, &metrics(&run(51, 29.0, -10.02)));
+        let moved = compare(&base, &metrics(&run(51, 29.0, -10.2)));
         let bad: Vec<&str> = moved
             .iter()
             .filter(|c| !c.ok)

@@ -1,0 +1,262 @@
+#!/usr/bin/env python3
+"""The offline benchmark: LV-Rep (lvrep) against d3rlpy's IQL, CQL and TD3+BC on
+the datasets of the suite (datasets/*.parquet, read with pyarrow), the same
+number of policy gradient steps for every algorithm, each policy evaluated in
+gymnasium 1.4.0 (lvrep's environments are bit-identical to it).
+
+    .venv-offline/bin/python scripts/bench_offline.py \\
+        --datasets hopper-medium,halfcheetah-medium-replay --algos iql,cql,td3plusbc,lvrep \\
+        --seeds 0,1,2 --steps 100000
+    .venv-offline/bin/python scripts/bench_offline.py --table   # only rewrite the report
+
+Every run (algorithm, dataset, seed) is cached as
+reports/benchmarks/runs/<algo>/<dataset>/seed-<seed>.json (committed, so the
+table fills across sittings); a run whose file holds the same settings is not
+run again. The report, reports/benchmarks/offline.md, gives the D4RL
+normalised score (mean ± std over seeds) of the last policy per dataset and
+algorithm, the average row, the wall time per run, and learning curves
+(reports/benchmarks/curves/<dataset>.svg, matplotlib).
+
+Peer settings: d3rlpy 2.8.1's algorithms with the hyperparameters of its
+D4RL reproduction scripts (written out below, in PEERS); every network on
+`--threads` torch threads. lvrep: the pipeline of pipelines/quickstart.toml's
+shape at the paper's sizes (BENCH_PIPELINE below), its cache in
+.lvrep/bench-cache.
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+ROOT = Path(__file__).resolve().parent.parent
+RUNS = ROOT / "reports/benchmarks/runs"
+REPORT = ROOT / "reports/benchmarks/offline.md"
+# D4RL's reference returns (DESIGN.md 2.5).
+REFS = {"halfcheetah": (-280.178953, 12135.0), "hopper": (-20.272305, 3234.3),
+        "walker2d": (1.629008, 4592.3), "ant": (-325.6, 3879.7)}
+
+
+def score(env, ret):
+    lo, hi = REFS[env.split("-")[0].lower()]
+    return 100.0 * (ret - lo) / (hi - lo)
+
+
+def load(name):
+    """The dataset as numpy arrays, and its environment."""
+    path = ROOT / "datasets" / f"{name}.parquet"
+    t = pq.read_table(path)
+    meta = json.loads(t.schema.metadata[b"lvrep.dataset"])
+    col = lambda c: np.stack(t.column(c).to_numpy(zero_copy_only=False)).astype(np.float32)
+    return meta["env"], {
+        "obs": col("obs"), "action": col("action"),
+        "reward": t.column("reward").to_numpy().astype(np.float32),
+        "terminated": t.column("terminated").to_numpy(zero_copy_only=False),
+        "truncated": t.column("truncated").to_numpy(zero_copy_only=False),
+    }
+
+
+def evaluate(env_id, act, episodes, seed):
+    """Mean and std return of the deterministic policy `act` over `episodes`
+    episodes, episode i reset with seed + i."""
+    import gymnasium as gym
+    env = gym.make(env_id)
+    rets = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        done, ret = False, 0.0
+        while not done:
+            obs, r, term, trunc, _ = env.step(act(obs))
+            ret += r
+            done = term or trunc
+        rets.append(ret)
+    return float(np.mean(rets)), float(np.std(rets))
+
+
+def peers():
+    import d3rlpy
+    from d3rlpy.models.encoders import VectorEncoderFactory
+    from d3rlpy.preprocessing import ReturnBasedRewardScaler, StandardObservationScaler
+    return {
+        "iql": lambda: d3rlpy.algos.IQLConfig(
+            actor_learning_rate=3e-4, critic_learning_rate=3e-4, batch_size=256,
+            weight_temp=3.0, max_weight=100.0, expectile=0.7,
+            reward_scaler=ReturnBasedRewardScaler(multiplier=1000.0)),
+        "cql": lambda: d3rlpy.algos.CQLConfig(
+            actor_learning_rate=1e-4, critic_learning_rate=3e-4, temp_learning_rate=1e-4,
+            actor_encoder_factory=VectorEncoderFactory([256, 256, 256]),
+            critic_encoder_factory=VectorEncoderFactory([256, 256, 256]),
+            batch_size=256, n_action_samples=10, alpha_learning_rate=0.0,
+            conservative_weight=10.0),
+        "td3plusbc": lambda: d3rlpy.algos.TD3PlusBCConfig(
+            actor_learning_rate=3e-4, critic_learning_rate=3e-4, batch_size=256,
+            target_smoothing_sigma=0.2, target_smoothing_clip=0.5, alpha=2.5,
+            update_actor_interval=2, observation_scaler=StandardObservationScaler()),
+    }
+
+
+def run_peer(algo, dataset, seed, a):
+    import d3rlpy
+    import torch
+    torch.set_num_threads(a.threads)
+    d3rlpy.seed(seed)
+    env_id, d = load(dataset)
+    mdp = d3rlpy.dataset.MDPDataset(
+        observations=d["obs"], actions=d["action"], rewards=d["reward"],
+        terminals=d["terminated"].astype(np.float32), timeouts=d["truncated"].astype(np.float32))
+    learner = peers()[algo]().create(device="cpu:0")
+    curve, start = [], time.perf_counter()
+    act = lambda o: learner.predict(np.asarray(o, dtype=np.float32)[None])[0]
+    for epoch, _ in learner.fitter(
+            mdp, n_steps=a.steps, n_steps_per_epoch=a.eval_every, show_progress=False,
+            logger_adapter=d3rlpy.logging.NoopAdapterFactory(), save_interval=10**9):
+        m, s = evaluate(env_id, act, a.episodes, seed)
+        curve.append({"step": epoch * a.eval_every, "seconds": time.perf_counter() - start,
+                      "return_mean": m, "return_std": s, "score": score(env_id, m)})
+    return env_id, curve, time.perf_counter() - start
+
+
+BENCH_PIPELINE = """
+[pipeline]
+name = "bench-{dataset}-{seed}"
+seed = {seed}
+[stages.dataset]
+kind = "ingest"
+inputs = ["{parquet}"]
+[stages.model]
+kind = "fit"
+data = {{ stage = "dataset" }}
+[stages.penalty]
+kind = "penalty"
+data = {{ stage = "dataset" }}
+model = {{ stage = "model" }}
+[stages.policy]
+kind = "train"
+data = {{ stage = "dataset" }}
+penalty = {{ stage = "penalty" }}
+[stages.policy.train]
+steps = {steps}
+eval_every = {eval_every}
+eval_episodes = {episodes}
+"""
+
+
+def run_lvrep(dataset, seed, a):
+    exe = os.environ.get("LVREP", str(ROOT / "target/release/lvrep"))
+    parquet = ROOT / "datasets" / f"{dataset}.parquet"
+    with tempfile.TemporaryDirectory() as tmp:
+        p = Path(tmp) / "bench.toml"
+        p.write_text(BENCH_PIPELINE.format(dataset=dataset, seed=seed, parquet=parquet,
+                                           steps=a.steps, eval_every=a.eval_every,
+                                           episodes=a.episodes))
+        start = time.perf_counter()
+        out = subprocess.run([exe, "--json", "--no-progress", "--cache-dir",
+                              str(ROOT / ".lvrep/bench-cache"), "run", str(p),
+                              "--report-dir", str(Path(tmp) / "report")],
+                             capture_output=True, text=True)
+        wall = time.perf_counter() - start
+    if out.returncode != 0:
+        sys.exit(f"lvrep failed on {dataset} seed {seed}:\n{out.stderr}")
+    stages = [json.loads(l) for l in out.stdout.splitlines() if l.startswith("{")]
+    policy = next(s for s in stages if s.get("name") == "policy")
+    report = json.loads((Path(policy["dir"]) / "train.json").read_text())
+    env_id = next(s for s in stages if s.get("name") == "dataset")["summary"]["env"]
+    curve = [{"step": r["step"], "seconds": r["seconds"], "return_mean": r["eval"]["return_mean"],
+              "return_std": r["eval"]["return_std"], "score": r["eval"]["normalized_score"]}
+             for r in report["curve"] if r.get("eval")]
+    return env_id, curve, wall
+
+
+def table(a):
+    rows = {}
+    for f in sorted(RUNS.glob("*/*/seed-*.json")):
+        r = json.loads(f.read_text())
+        rows.setdefault(r["dataset"], {}).setdefault(r["algo"], []).append(r)
+    algos = sorted({al for d in rows.values() for al in d})
+    md = ["# Offline benchmark: LV-Rep against d3rlpy", "",
+          "D4RL normalised score of the last policy, mean ± std over seeds (seeds in brackets);",
+          "wall time per run in seconds. Made by `scripts/bench_offline.py` (how each algorithm",
+          "is set up is written there); every run is in `reports/benchmarks/runs/`.", "",
+          "| dataset | " + " | ".join(algos) + " |", "|---|" + "---|" * len(algos)]
+    per_algo = {al: [] for al in algos}
+    for ds in sorted(rows):
+        cells = []
+        for al in algos:
+            runs = rows[ds].get(al, [])
+            if not runs:
+                cells.append("–")
+                continue
+            s = [r["final"]["score"] for r in runs]
+            w = np.mean([r["wall_seconds"] for r in runs])
+            per_algo[al].append(np.mean(s))
+            cells.append(f"{np.mean(s):.1f} ± {np.std(s):.1f} [{len(s)}], {w:.0f} s")
+        md.append(f"| {ds} | " + " | ".join(cells) + " |")
+    n = len(rows)
+    md.append("| average | " + " | ".join(
+        f"{np.mean(per_algo[al]):.1f}" if len(per_algo[al]) == n else "–" for al in algos) + " |")
+    md += ["", "Learning curves (normalised score of the evaluations during training, mean over seeds):", ""]
+    curves = REPORT.parent / "curves"
+    curves.mkdir(parents=True, exist_ok=True)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    for ds in sorted(rows):
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        for al, runs in sorted(rows[ds].items()):
+            steps = [p["step"] for p in runs[0]["curve"]]
+            ys = [np.mean([r["curve"][i]["score"] for r in runs if len(r["curve"]) > i])
+                  for i in range(len(steps))]
+            ax.plot(steps, ys, label=al)
+        ax.set(title=ds, xlabel="gradient step", ylabel="D4RL normalised score")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(curves / f"{ds}.svg")
+        plt.close(fig)
+        md.append(f"![{ds}](curves/{ds}.svg)")
+    REPORT.parent.mkdir(parents=True, exist_ok=True)
+    REPORT.write_text("\n".join(md) + "\n")
+    print(REPORT.read_text())
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--datasets", default="hopper-medium")
+    ap.add_argument("--algos", default="iql,cql,td3plusbc,lvrep")
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--steps", type=int, default=100_000)
+    ap.add_argument("--eval-every", type=int, default=5000)
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--threads", type=int, default=os.cpu_count())
+    ap.add_argument("--table", action="store_true", help="only rewrite the report")
+    a = ap.parse_args()
+    if not a.table:
+        for ds in a.datasets.split(","):
+            for algo in a.algos.split(","):
+                for seed in map(int, a.seeds.split(",")):
+                    settings = {"steps": a.steps, "eval_every": a.eval_every,
+                                "episodes": a.episodes, "threads": a.threads}
+                    f = RUNS / algo / ds / f"seed-{seed}.json"
+                    if f.exists() and json.loads(f.read_text())["settings"] == settings:
+                        continue
+                    print(f"{algo} on {ds}, seed {seed} ...", flush=True)
+                    if algo == "lvrep":
+                        env_id, curve, wall = run_lvrep(ds, seed, a)
+                    else:
+                        env_id, curve, wall = run_peer(algo, ds, seed, a)
+                    f.parent.mkdir(parents=True, exist_ok=True)
+                    f.write_text(json.dumps({
+                        "algo": algo, "dataset": ds, "env": env_id, "seed": seed,
+                        "settings": settings, "wall_seconds": wall, "final": curve[-1],
+                        "curve": curve}, indent=1) + "\n")
+    table(a)
+
+
+if __name__ == "__main__":
+    main()
