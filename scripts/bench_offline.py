@@ -37,8 +37,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 ROOT = Path(__file__).resolve().parent.parent
-RUNS = ROOT / "reports/benchmarks/runs"
-REPORT = ROOT / "reports/benchmarks/offline.md"
+RESULTS = ROOT / "reports/benchmarks"
 # D4RL's reference returns (DESIGN.md 2.5).
 REFS = {"halfcheetah": (-280.178953, 12135.0), "hopper": (-20.272305, 3234.3),
         "walker2d": (1.629008, 4592.3), "ant": (-325.6, 3879.7)}
@@ -53,7 +52,7 @@ def load(name):
     """The dataset as numpy arrays, and its environment."""
     path = ROOT / "datasets" / f"{name}.parquet"
     t = pq.read_table(path)
-    meta = json.loads(t.schema.metadata[b"lvrep.dataset"])
+    meta = json.loads(pq.read_metadata(path).metadata[b"lvrep.dataset"])
     col = lambda c: np.stack(t.column(c).to_numpy(zero_copy_only=False)).astype(np.float32)
     return meta["env"], {
         "obs": col("obs"), "action": col("action"),
@@ -103,6 +102,9 @@ def peers():
 
 
 def run_peer(algo, dataset, seed, a):
+    import logging
+    import structlog
+    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING))
     import d3rlpy
     import torch
     torch.set_num_threads(a.threads)
@@ -176,7 +178,8 @@ def run_lvrep(dataset, seed, a):
 
 def table(a):
     rows = {}
-    for f in sorted(RUNS.glob("*/*/seed-*.json")):
+    report = a.results / "offline.md"
+    for f in sorted((a.results / "runs").glob("*/*/seed-*.json")):
         r = json.loads(f.read_text())
         rows.setdefault(r["dataset"], {}).setdefault(r["algo"], []).append(r)
     algos = sorted({al for d in rows.values() for al in d})
@@ -202,7 +205,7 @@ def table(a):
     md.append("| average | " + " | ".join(
         f"{np.mean(per_algo[al]):.1f}" if len(per_algo[al]) == n else "–" for al in algos) + " |")
     md += ["", "Learning curves (normalised score of the evaluations during training, mean over seeds):", ""]
-    curves = REPORT.parent / "curves"
+    curves = a.results / "curves"
     curves.mkdir(parents=True, exist_ok=True)
     import matplotlib
     matplotlib.use("Agg")
@@ -220,9 +223,8 @@ def table(a):
         fig.savefig(curves / f"{ds}.svg")
         plt.close(fig)
         md.append(f"![{ds}](curves/{ds}.svg)")
-    REPORT.parent.mkdir(parents=True, exist_ok=True)
-    REPORT.write_text("\n".join(md) + "\n")
-    print(REPORT.read_text())
+    report.write_text("\n".join(md) + "\n")
+    print(report.read_text())
 
 
 def main():
@@ -235,6 +237,8 @@ def main():
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--threads", type=int, default=os.cpu_count())
     ap.add_argument("--table", action="store_true", help="only rewrite the report")
+    ap.add_argument("--results", type=Path, default=RESULTS,
+                    help="where runs/, offline.md and curves/ go (default reports/benchmarks)")
     a = ap.parse_args()
     if not a.table:
         for ds in a.datasets.split(","):
@@ -242,7 +246,7 @@ def main():
                 for seed in map(int, a.seeds.split(",")):
                     settings = {"steps": a.steps, "eval_every": a.eval_every,
                                 "episodes": a.episodes, "threads": a.threads}
-                    f = RUNS / algo / ds / f"seed-{seed}.json"
+                    f = a.results / "runs" / algo / ds / f"seed-{seed}.json"
                     if f.exists() and json.loads(f.read_text())["settings"] == settings:
                         continue
                     print(f"{algo} on {ds}, seed {seed} ...", flush=True)
