@@ -61,7 +61,7 @@ pub enum Command {
     Penalty(PenaltyArgs),
     /// Train a policy: penalised SAC on the model's features (LV-Rep), or behaviour cloning.
     Train(TrainArgs),
-    /// Learn a policy by acting in a MuJoCo environment (SAC), with checkpoints and its replay buffer as a dataset; resumes a stopped run.
+    /// Learn a policy by acting in a MuJoCo environment (SAC or online LV-Rep), with checkpoints and its replay buffer as a dataset; resumes a stopped run.
     Online(OnlineArgs),
     /// Write a dataset (Parquet) as an MCAP log in the transition layout, which `ingest` reads back to the same transitions.
     Export(ExportArgs),
@@ -255,7 +255,7 @@ pub struct OnlineArgs {
     /// The environment: HalfCheetah-v5, Hopper-v5, Walker2d-v5, Ant-v5.
     #[arg(long)]
     pub env: String,
-    /// `sac` (plain soft actor-critic, critic on (s, a)); overrides the config's `algo`.
+    /// `sac` (plain soft actor-critic, critic on (s, a)) or `lvrep` (the paper's Algorithm 1: critic on the latent model's φ, UCB bonus); overrides the config's `algo`.
     #[arg(long)]
     pub algo: Option<String>,
     /// Environment steps; overrides the config's `steps` (default 300000).

@@ -753,8 +753,12 @@ fn online(g: &Global, bars: &Bars, a: OnlineArgs) -> Result<()> {
     if let Some(algo) = &a.algo {
         config.algo = match algo.as_str() {
             "sac" => OnlineAlgo::Sac,
+            "lvrep" | "lv-rep" => OnlineAlgo::Lvrep,
             other => {
-                return Err(UsageError(format!("--algo {other}: unknown algorithm (sac)")).into());
+                return Err(UsageError(format!(
+                    "--algo {other}: unknown algorithm (sac or lvrep)"
+                ))
+                .into());
             }
         };
     }

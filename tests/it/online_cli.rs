@@ -292,3 +292,70 @@ fn online_bad_input_is_exit_code_1() {
     let e = run_bad(dir, &args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(e.contains("up to step 100, past the 20 steps"), "{e}");
 }
+
+/// `--algo lvrep` (the paper's Algorithm 1): the latent model trains from
+/// the first learning step (its ELBO and the bonus are on the curve), and a
+/// run stopped at a checkpoint and continued is the run that went straight
+/// through, the latent model's state and Σ included.
+#[test]
+fn online_lvrep_trains_its_latent_model_and_resumes_to_the_same_bits() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    std::fs::write(
+        dir.join("online.toml"),
+        format!(
+            "{CONFIG}sigma_refresh_every = 30\nfeature_updates_per_step = 2\n\
+             [model]\nhidden = [16]\nlatent_dim = 8\n[penalty]\nnum_features = 16\n"
+        ),
+    )
+    .unwrap();
+    let args = |out: &str, steps: &str| -> Vec<String> {
+        [
+            "online",
+            "--env",
+            "Hopper-v5",
+            "--algo",
+            "lvrep",
+            "--steps",
+            steps,
+            "--config",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain(["online.toml".into(), "--out".into(), out.into()])
+        .collect()
+    };
+    let run = |out: &str, steps: &str| {
+        let a = args(out, steps);
+        run_ok(dir, &a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    run("a", "300");
+    let curve = read_json(&dir.join("a/online.json"))["curve"].clone();
+    assert!(curve[0]["latent_elbo"].is_null() && curve[0]["bonus"].is_null());
+    for row in &curve.as_array().unwrap()[1..] {
+        assert!(row["latent_elbo"].as_f64().unwrap().is_finite(), "{row}");
+        assert!(row["bonus"].as_f64().unwrap() > 0.0, "{row}");
+    }
+    run("b", "200");
+    let r = run("b", "300");
+    assert_eq!(r["resumed_from"], 200);
+    same_run(dir, "a", "b");
+    // Plain SAC on the same seed is another run.
+    let e = run_bad(
+        dir,
+        &[
+            "online",
+            "--env",
+            "Hopper-v5",
+            "--algo",
+            "sac",
+            "--steps",
+            "300",
+            "--config",
+            "online.toml",
+            "--out",
+            "a",
+        ],
+    );
+    assert!(e.contains("algo"), "{e}");
+}

@@ -5,6 +5,8 @@
 use serde::{Deserialize, Serialize};
 
 use super::{Error, Result};
+use crate::model::ModelConfig;
+use crate::penalty::PenaltyConfig;
 
 /// What `online` trains.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -14,6 +16,11 @@ pub enum OnlineAlgo {
     /// MLP and update as `train` ([`crate::policy::train::sac`]).
     #[default]
     Sac,
+    /// The paper's Algorithm 1: a latent model trained by ELBO on the
+    /// growing buffer (`feature_updates_per_step` steps a step, a target
+    /// latent network), the critics on its φ, and the UCB bonus
+    /// `bonus_weight` · b(s,a), b = α φᵀΣ⁻¹φ, added to the reward.
+    Lvrep,
 }
 
 /// `online`'s config. Missing fields take the defaults of
@@ -21,7 +28,7 @@ pub enum OnlineAlgo {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OnlineConfig {
-    /// `sac` (the only one so far).
+    /// `sac` (default) or `lvrep`.
     pub algo: OnlineAlgo,
     /// Environment steps. Default 300000.
     pub steps: u64,
@@ -62,6 +69,25 @@ pub struct OnlineConfig {
     /// The run's seed (weights, exploration, resets, batches, evaluations).
     /// Default 0.
     pub seed: u64,
+    /// `lvrep`: the latent model (the `fit` config's fields; its epochs and
+    /// validation fields are unused online). Default: `fit`'s defaults.
+    pub model: ModelConfig,
+    /// `lvrep`: φ and Σ (the `penalty` config's fields; `alpha` scales b).
+    /// Default: `penalty`'s defaults.
+    pub penalty: PenaltyConfig,
+    /// `lvrep`: ELBO steps of the latent model per environment step (the
+    /// paper's feature-updates-per-step). Default 1.
+    pub feature_updates_per_step: usize,
+    /// `lvrep`: Polyak rate of the target latent network φ is read from.
+    /// Default 0.005 (the paper's).
+    pub latent_tau: f64,
+    /// `lvrep`: environment steps between recomputations of Σ over the
+    /// whole buffer from the target network's φ (and at every checkpoint).
+    /// Default 1000.
+    pub sigma_refresh_every: u64,
+    /// `lvrep`: the weight of b in the reward, r + w·b. Default 1.0 (b
+    /// already carries the penalty's α).
+    pub bonus_weight: f64,
 }
 
 impl Default for OnlineConfig {
@@ -85,6 +111,12 @@ impl Default for OnlineConfig {
             eval_episodes: 10,
             checkpoint_every: 25_000,
             seed: 0,
+            model: ModelConfig::default(),
+            penalty: PenaltyConfig::default(),
+            feature_updates_per_step: 1,
+            latent_tau: 0.005,
+            sigma_refresh_every: 1000,
+            bonus_weight: 1.0,
         }
     }
 }
@@ -118,7 +150,30 @@ impl OnlineConfig {
                 return bad(format!("`{name}` must be a positive number (got {v})"));
             }
         }
-        for (name, v) in [("gamma", self.gamma), ("tau", self.tau)] {
+        if self.sigma_refresh_every == 0 || self.feature_updates_per_step == 0 {
+            return bad(
+                "`sigma_refresh_every` and `feature_updates_per_step` must be at least 1".into(),
+            );
+        }
+        if !(self.bonus_weight.is_finite() && self.bonus_weight >= 0.0) {
+            return bad(format!(
+                "`bonus_weight` must be ≥ 0 (got {})",
+                self.bonus_weight
+            ));
+        }
+        if self.algo == OnlineAlgo::Lvrep {
+            self.model
+                .validate()
+                .map_err(|e| Error::Config(format!("`model`: {e}")))?;
+            self.penalty
+                .validate()
+                .map_err(|e| Error::Config(format!("`penalty`: {e}")))?;
+        }
+        for (name, v) in [
+            ("gamma", self.gamma),
+            ("tau", self.tau),
+            ("latent_tau", self.latent_tau),
+        ] {
             if !(0.0..=1.0).contains(&v) {
                 return bad(format!("`{name}` must be in [0, 1] (got {v})"));
             }

@@ -41,6 +41,11 @@ pub use config::{OnlineAlgo, OnlineConfig};
 use crate::dataset::{DatasetMeta, Row, Transitions};
 use crate::env::{Env, EnvError, EnvId, EnvSpec};
 use crate::model::elbo::matrix;
+use crate::model::net::{Dims, Networks};
+use crate::model::{LatentKind, LatentModel, Normaliser};
+use crate::penalty::Penalty;
+use crate::policy::train::features::FeatureMap;
+use crate::policy::train::latent::LatentTrainer;
 use crate::policy::train::nets::{ActorNet, Critics};
 use crate::policy::train::sac::{CriticInput, Hyper, Sac};
 use crate::policy::train::{self, EvalPoint, Frame, Snapshot, Table, normals};
@@ -127,6 +132,10 @@ pub struct OnlineRow {
     pub actor_loss: Option<f64>,
     pub alpha: Option<f64>,
     pub q_mean: Option<f64>,
+    /// `lvrep`: the mean bonus b of the batches and the latent model's mean
+    /// ELBO.
+    pub bonus: Option<f64>,
+    pub latent_elbo: Option<f64>,
     pub eval: EvalPoint,
 }
 
@@ -156,6 +165,8 @@ mod stream {
     pub const CRITIC_INIT: u64 = 5;
     pub const EXPLORE: u64 = 7;
     pub const RESET: u64 = 8;
+    pub const LATENT_INIT: u64 = 9;
+    pub const LATENT: u64 = 10;
 }
 
 /// The critics' input for plain SAC: [s, a] in raw units.
@@ -182,6 +193,83 @@ impl CriticInput for StateAction {
     }
 }
 
+/// The size of φ for `config`'s latent model and penalty.
+fn feature_dim(config: &OnlineConfig) -> usize {
+    match config.model.kind {
+        LatentKind::Gaussian => config.penalty.num_features,
+        LatentKind::Categorical => config.model.categoricals * config.model.classes,
+    }
+}
+
+/// The latent model of `lvrep` (Algorithm 1): made when learning starts,
+/// its normalisation from the steps taken until then, its Σ over the whole
+/// buffer refreshed every `sigma_refresh_every` steps and at checkpoints.
+struct Latent {
+    trainer: LatentTrainer,
+    penalty: Penalty,
+    features: FeatureMap,
+}
+
+impl Latent {
+    fn start(
+        c: &OnlineConfig,
+        spec: &EnvSpec,
+        buffer: &Transitions,
+        device: &burn::tensor::Device,
+    ) -> Result<Latent> {
+        let (od, ad) = (spec.obs_dim, spec.act_dim);
+        // The rows before learning: the same at a resume as in the run.
+        let first = (c.start_steps as usize + 1).min(buffer.len());
+        let rows: Vec<usize> = (0..first).collect();
+        let stats = Normaliser::from_rows(buffer, &rows);
+        let nets = Networks::init(
+            Dims::new(od, ad, &c.model),
+            &c.model.hidden,
+            &mut train::rng(c.seed, stream::LATENT_INIT),
+            &crate::model::inference_device(),
+        );
+        let model = LatentModel::new(
+            c.model.clone(),
+            od,
+            ad,
+            Some(spec.id.to_string()),
+            stats,
+            nets,
+        );
+        let mut trainer = LatentTrainer::new(&model, train::rng(c.seed, stream::LATENT), device);
+        trainer.online = state::with_ids(trainer.online, state::LATENT_IDS);
+        let (penalty, _) = crate::penalty::dataset::fit(
+            &model,
+            &buffer.obs[..first * od],
+            &buffer.action[..first * ad],
+            &c.penalty,
+            &crate::progress::NoProgress,
+        )
+        .map_err(train::Error::from)?;
+        let features = FeatureMap::new(&model, &penalty, device)?;
+        Ok(Latent {
+            trainer,
+            penalty,
+            features,
+        })
+    }
+
+    /// Σ (so b) from the target network's φ over the whole buffer.
+    fn refresh(&mut self, buffer: &Transitions, device: &burn::tensor::Device) -> Result<()> {
+        let m = self.trainer.target_model();
+        self.penalty = crate::penalty::dataset::refit(
+            &m,
+            &self.penalty,
+            &buffer.obs,
+            &buffer.action,
+            &crate::progress::NoProgress,
+        )
+        .map_err(train::Error::from)?;
+        self.features = FeatureMap::new(&m, &self.penalty, device)?;
+        Ok(())
+    }
+}
+
 /// The generators a checkpoint saves (their position in their stream).
 struct Rngs {
     explore: ChaCha8Rng,
@@ -205,7 +293,9 @@ impl Rngs {
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 struct Window {
     n: u64,
-    sums: [f64; 4],
+    /// Critic loss, actor loss, α, mean Q, mean b, latent ELBO (NaN for
+    /// `sac`).
+    sums: [f64; 6],
     returns: Vec<f64>,
 }
 
@@ -217,6 +307,8 @@ struct Run<'a> {
     actor: ActorNet,
     sac: Sac,
     hp: Hyper,
+    /// `lvrep`, once learning has started.
+    latent: Option<Latent>,
     buffer: Transitions,
     not_done: Vec<f32>,
     rngs: Rngs,
@@ -269,7 +361,11 @@ fn run_on_this_thread(
     // The observation of the episode in flight; none at the start, after
     // an episode's end and after a checkpoint: the next step resets first.
     let mut obs: Option<Vec<f64>> = None;
-    let task = progress.task(&format!("online {id} (sac)"), Some(config.steps));
+    let algo = match config.algo {
+        OnlineAlgo::Sac => "sac",
+        OnlineAlgo::Lvrep => "lv-rep",
+    };
+    let task = progress.task(&format!("online {id} ({algo})"), Some(config.steps));
     task.inc(run.step);
     if let Some(s) = resumed_from {
         tracing::info!("resuming {} from the checkpoint at step {s}", out.display());
@@ -309,6 +405,11 @@ fn run_on_this_thread(
                 run.end_episode(true);
                 obs = None;
             }
+            // Σ is refreshed at a checkpoint, so a resume recomputes it
+            // from the saved target network and buffer, to the bit.
+            if let Some(l) = run.latent.as_mut() {
+                l.refresh(&run.buffer, &run.device)?;
+            }
             let elapsed = run.seconds_before + started.elapsed().as_secs_f64();
             state::save(out, &run, elapsed)?;
         }
@@ -340,13 +441,15 @@ impl<'a> Run<'a> {
             ),
             state::ACTOR_IDS,
         );
+        let mut critic_rng = train::rng(config.seed, stream::CRITIC_INIT);
+        let h = &config.critic_hidden;
         let critics = state::with_ids(
-            Critics::on_input(
-                od + ad,
-                &config.critic_hidden,
-                &mut train::rng(config.seed, stream::CRITIC_INIT),
-                &device,
-            ),
+            match config.algo {
+                OnlineAlgo::Sac => Critics::on_input(od + ad, h, &mut critic_rng, &device),
+                OnlineAlgo::Lvrep => {
+                    Critics::on_features(feature_dim(config), h, &mut critic_rng, &device)
+                }
+            },
             state::CRITIC_IDS,
         );
         let mut sac = Sac::new(critics, config.init_temperature, &device);
@@ -358,7 +461,12 @@ impl<'a> Run<'a> {
             critic_lr: config.critic_lr,
             alpha_lr: config.alpha_lr,
             target_entropy: config.target_entropy.unwrap_or(-(ad as f64)),
-            reward_b: 0.0,
+            // The UCB bonus of `lvrep` enters the reward only; plain SAC
+            // has none.
+            reward_b: match config.algo {
+                OnlineAlgo::Sac => 0.0,
+                OnlineAlgo::Lvrep => config.bonus_weight,
+            },
             next_b: 0.0,
             actor_b: 0.0,
         };
@@ -371,6 +479,7 @@ impl<'a> Run<'a> {
             actor,
             sac,
             hp,
+            latent: None,
             buffer: Transitions::with_capacity(od, ad, rows),
             not_done: Vec::with_capacity(rows),
             rngs: Rngs::new(config.seed),
@@ -449,6 +558,25 @@ impl<'a> Run<'a> {
 
     fn update(&mut self) -> Result<()> {
         let c = self.config;
+        let mut elbo = f64::NAN;
+        if c.algo == OnlineAlgo::Lvrep {
+            if self.latent.is_none() {
+                self.latent = Some(Latent::start(c, &self.spec, &self.buffer, &self.device)?);
+            }
+            let refresh = (self.step - c.start_steps).is_multiple_of(c.sigma_refresh_every);
+            let l = self.latent.as_mut().expect("started above");
+            elbo = l.trainer.update(
+                &self.buffer,
+                c.feature_updates_per_step,
+                c.batch_size,
+                c.latent_tau,
+            )?;
+            if refresh {
+                l.refresh(&self.buffer, &self.device)?;
+            } else {
+                l.features.set_networks(l.trainer.target());
+            }
+        }
         let table = Table::view(&self.buffer, &self.not_done);
         let b = train::batch(
             &table,
@@ -458,15 +586,21 @@ impl<'a> Run<'a> {
             &mut self.rngs.batch,
             &self.device,
         );
-        let [critic, actor, alpha, q, _, _] = self.sac.update(
+        let (actor, frame, hp, noise, device) = (
             &mut self.actor,
             &self.frame,
-            b,
-            &StateAction,
             &self.hp,
             &mut self.rngs.noise,
             &self.device,
-        )?;
+        );
+        let [critic, actor_l, alpha, q, bonus, _] = match &self.latent {
+            Some(l) => self
+                .sac
+                .update(actor, frame, b, &l.features, hp, noise, device)?,
+            None => self
+                .sac
+                .update(actor, frame, b, &StateAction, hp, noise, device)?,
+        };
         if !critic.is_finite() {
             return Err(train::Error::Diverged {
                 step: self.step,
@@ -476,7 +610,12 @@ impl<'a> Run<'a> {
             .into());
         }
         self.window.n += 1;
-        for (s, x) in self.window.sums.iter_mut().zip([critic, actor, alpha, q]) {
+        for (s, x) in self
+            .window
+            .sums
+            .iter_mut()
+            .zip([critic, actor_l, alpha, q, bonus, elbo])
+        {
             *s += x;
         }
         Ok(())
@@ -495,6 +634,7 @@ impl<'a> Run<'a> {
         )?;
         let w = std::mem::take(&mut self.window);
         let mean = |i: usize| (w.n > 0).then(|| w.sums[i] / w.n as f64);
+        let lvrep = self.config.algo == OnlineAlgo::Lvrep;
         let row = OnlineRow {
             step: self.step,
             seconds: self.seconds_before + started.elapsed().as_secs_f64(),
@@ -505,6 +645,8 @@ impl<'a> Run<'a> {
             actor_loss: mean(1),
             alpha: mean(2),
             q_mean: mean(3),
+            bonus: mean(4).filter(|_| lvrep),
+            latent_elbo: mean(5).filter(|_| lvrep),
             eval,
         };
         let better = self

@@ -30,7 +30,7 @@ pub const RUN_FILE: &str = "run.json";
 const STATE_DIR: &str = "state";
 const STATE_FILE: &str = "state.json";
 const LEARNER_FILE: &str = "learner.safetensors";
-const OPTIMISERS: [&str; 3] = ["actor", "critic", "alpha"];
+const OPTIMISERS: [&str; 4] = ["actor", "critic", "alpha", "latent"];
 /// The `format_version` of `state.json`.
 const FORMAT_VERSION: u32 = 1;
 
@@ -38,6 +38,7 @@ const FORMAT_VERSION: u32 = 1;
 pub const ACTOR_IDS: u64 = 1 << 40;
 pub const CRITIC_IDS: u64 = 2 << 40;
 pub const ALPHA_IDS: u64 = 3 << 40;
+pub const LATENT_IDS: u64 = 4 << 40;
 
 /// `run.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -59,6 +60,9 @@ struct Saved {
     curve: Vec<OnlineRow>,
     /// The best evaluation (its policy is `state/best/`).
     best: Option<(u64, EvalPoint)>,
+    /// `lvrep` after learning started: the latent generator's word position.
+    #[serde(default)]
+    latent_rng: Option<String>,
 }
 
 fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
@@ -269,21 +273,29 @@ fn load_parameters<M: Module>(module: M, values: Parameters, what: &str, path: &
     }
 }
 
-/// The learner's networks, in file order.
-fn networks(run: &Run<'_>) -> [(&'static str, Parameters); 4] {
-    [
+/// The learner's networks, in file order (with the latent model's, once
+/// `lvrep` has one).
+fn networks(run: &Run<'_>) -> Vec<(&'static str, Parameters)> {
+    let mut v = vec![
         ("actor", parameters(&run.actor)),
         ("critics", parameters(&run.sac.critics)),
         ("target", parameters(&run.sac.target)),
         ("log_alpha", parameters(&run.sac.log_alpha)),
-    ]
+    ];
+    if let Some(l) = &run.latent {
+        v.push(("latent_online", parameters(&l.trainer.online)));
+        v.push(("latent_target", parameters(&l.trainer.target)));
+    }
+    v
 }
 
-fn optimiser<'r>(run: &'r mut Run<'_>, name: &str) -> &'r mut ModuleOptimizer {
+/// The optimiser of `name`, if the run has it.
+fn optimiser<'r>(run: &'r mut Run<'_>, name: &str) -> Option<&'r mut ModuleOptimizer> {
     match name {
-        "actor" => &mut run.sac.actor_opt,
-        "critic" => &mut run.sac.critic_opt,
-        _ => &mut run.sac.alpha_opt,
+        "actor" => Some(&mut run.sac.actor_opt),
+        "critic" => Some(&mut run.sac.critic_opt),
+        "alpha" => Some(&mut run.sac.alpha_opt),
+        _ => run.latent.as_mut().map(|l| &mut l.trainer.optim),
     }
 }
 
@@ -344,13 +356,17 @@ pub fn save(out: &Path, run: &Run<'_>, seconds: f64) -> Result<()> {
         msg: e.to_string(),
     })?;
     std::fs::write(&p, bytes).map_err(Error::io(&p))?;
-    for (name, opt) in
-        OPTIMISERS
-            .iter()
-            .zip([&run.sac.actor_opt, &run.sac.critic_opt, &run.sac.alpha_opt])
-    {
-        let p = state.join(format!("optim-{name}.bpk"));
-        opt.to_record().save(&p).map_err(record_error(&p))?;
+    let optimisers = [
+        Some(&run.sac.actor_opt),
+        Some(&run.sac.critic_opt),
+        Some(&run.sac.alpha_opt),
+        run.latent.as_ref().map(|l| &l.trainer.optim),
+    ];
+    for (name, opt) in OPTIMISERS.iter().zip(optimisers) {
+        if let Some(opt) = opt {
+            let p = state.join(format!("optim-{name}.bpk"));
+            opt.to_record().save(&p).map_err(record_error(&p))?;
+        }
     }
     if let Some(b) = &run.best {
         format::save(&state.join(BEST_DIR), &b.config, &b.tensors)?;
@@ -366,6 +382,10 @@ pub fn save(out: &Path, run: &Run<'_>, seconds: f64) -> Result<()> {
         window: run.window.clone(),
         curve: run.curve.clone(),
         best: run.best.as_ref().and_then(|b| b.eval.map(|e| (b.step, e))),
+        latent_rng: run
+            .latent
+            .as_ref()
+            .map(|l| l.trainer.rng.get_word_pos().to_string()),
     };
     write_json(&state.join(STATE_FILE), &saved)?;
     let target = dir.join(checkpoint_name(run.step));
@@ -416,6 +436,14 @@ pub fn load(dir: &Path, run: &mut Run<'_>) -> Result<()> {
         .collect();
     run.buffer = buffer;
 
+    if saved.latent_rng.is_some() {
+        run.latent = Some(super::Latent::start(
+            run.config,
+            &run.spec,
+            &run.buffer,
+            &run.device,
+        )?);
+    }
     let p = state.join(LEARNER_FILE);
     let bytes = std::fs::read(&p).map_err(Error::io(&p))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(&p, e.to_string()))?;
@@ -449,10 +477,17 @@ pub fn load(dir: &Path, run: &mut Run<'_>) -> Result<()> {
         "log_alpha",
         &p,
     )?;
+    if let Some(l) = run.latent.as_mut() {
+        let t = &mut l.trainer;
+        t.online = load_parameters(t.online.clone(), take("latent_online"), "latent_online", &p)?;
+        t.target = load_parameters(t.target.clone(), take("latent_target"), "latent_target", &p)?;
+    }
     for name in OPTIMISERS {
         let p = state.join(format!("optim-{name}.bpk"));
+        let Some(opt) = optimiser(run, name) else {
+            continue;
+        };
         let record = OptimizerRecord::load(&p).map_err(record_error(&p))?;
-        let opt = optimiser(run, name);
         *opt = opt.clone().load_record(record);
     }
 
@@ -469,6 +504,14 @@ pub fn load(dir: &Path, run: &mut Run<'_>) -> Result<()> {
         run.rngs.reset = rng_at(seed, stream::RESET, r);
         run.rngs.batch = rng_at(seed, stream::BATCH, b);
         run.rngs.noise = rng_at(seed, stream::NOISE, n);
+    }
+    if let (Some(l), Some(pos)) = (run.latent.as_mut(), &saved.latent_rng) {
+        let pos = pos
+            .parse::<u128>()
+            .map_err(|_| bad(&state.join(STATE_FILE), format!("rng position `{pos}`")))?;
+        l.trainer.rng = rng_at(seed, stream::LATENT, pos);
+        // The checkpoint refreshed Σ from this target network (module docs).
+        l.refresh(&run.buffer, &run.device)?;
     }
     run.best = match saved.best {
         Some((step, eval)) => {

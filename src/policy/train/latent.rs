@@ -22,10 +22,11 @@ use crate::model::{LatentModel, elbo};
 /// The online latent model, its optimiser, and the target network.
 pub struct LatentTrainer {
     model: LatentModel,
-    online: Networks,
-    target: Networks,
-    optim: burn::optim::ModuleOptimizer,
-    rng: ChaCha8Rng,
+    /// The networks the ELBO steps train (`online` checkpoints them).
+    pub(crate) online: Networks,
+    pub(crate) target: Networks,
+    pub(crate) optim: burn::optim::ModuleOptimizer,
+    pub(crate) rng: ChaCha8Rng,
     device: Device,
 }
 
