@@ -312,7 +312,7 @@ pub fn table(checks: &[Check]) -> String {
 mod tests {
     use super::*;
 
-    fn outcome(name: &str, kind: &str, summary: Json) -> StageOutcome {
+    fn outcome(name: &str, kind: &str, summary: serde_json::Value) -> StageOutcome {
         StageOutcome {
             name: name.into(),
             kind: kind.into(),
