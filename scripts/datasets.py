@@ -12,6 +12,12 @@
     --online                         also rerun (or resume) the online runs that
                                      `replay` datasets come from (hours); without it a
                                      replay dataset is checked from its committed log
+    --pick RUN                       choose the behaviour policies of an online run
+                                     ([runs.RUN]): `expert` is its best evaluated policy,
+                                     `medium` the checkpoint at or before it whose score
+                                     is nearest a third of the expert's (D4RL's recipe);
+                                     both are copied to datasets/policies/ with a note
+                                     of the pick (policies/RUN.pick.json)
 
 Every dataset is made by the lvrep binary (LVREP, default target/debug/lvrep)
 from committed inputs, deterministically: `collect` datasets from a committed
@@ -127,14 +133,46 @@ def make(d, suite, size, work, online):
     return m
 
 
+def pick(suite, name):
+    run = suite["runs"][name]
+    run_dir = ROOT / run["out"]
+    checkpoints = sorted((run_dir / "checkpoints").glob("step-*"))
+    checkpoints = [c for c in checkpoints if (c / "state/state.json").exists()]
+    if not checkpoints:
+        sys.exit(f"{run_dir}: no checkpoint")
+    latest = checkpoints[-1]
+    state = json.loads((latest / "state/state.json").read_text())
+    scores = {r["step"]: r["eval"]["normalized_score"] for r in state["curve"]}
+    best_step, best_eval = state["best"]
+    expert = best_eval["normalized_score"]
+    candidates = [c for c in checkpoints if int(c.name[5:]) <= best_step]
+    medium = min(candidates, key=lambda c: abs(scores[int(c.name[5:])] - expert / 3))
+    out = DATASETS / "policies"
+    for level, src in (("expert", latest / "state/best"), ("medium", medium)):
+        dst = out / f"{run['family']}-{level}"
+        dst.mkdir(parents=True, exist_ok=True)
+        for f in ("config.json", "actor.safetensors"):
+            shutil.copy(src / f, dst / f)
+    note = {"run": name, "env": run["env"], "steps_run": state["step"],
+            "expert": {"step": best_step, "score": expert, "return": best_eval["return_mean"]},
+            "medium": {"step": int(medium.name[5:]), "score": scores[int(medium.name[5:])],
+                       "target_score": expert / 3},
+            "curve": [(r["step"], r["eval"]["normalized_score"]) for r in state["curve"]]}
+    (out / f"{name}.pick.json").write_text(json.dumps(note, indent=1) + "\n")
+    print(json.dumps({k: note[k] for k in ("expert", "medium")}))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--write", action="store_true")
     ap.add_argument("--size", default="small")
     ap.add_argument("--only", action="append", default=[])
     ap.add_argument("--online", action="store_true")
+    ap.add_argument("--pick")
     a = ap.parse_args()
     suite = tomllib.loads((DATASETS / "suite.toml").read_text())
+    if a.pick:
+        return pick(suite, a.pick)
     if a.size not in suite["sizes"]:
         sys.exit(f"--size {a.size}: the suite has {', '.join(suite['sizes'])}")
     out = DATASETS if a.size == "small" else DATASETS / a.size
