@@ -1,0 +1,164 @@
+#!/usr/bin/env python3
+"""The online benchmark: LV-Rep online (the paper's Algorithm 1, `lvrep online
+--algo lvrep`) against SAC (`--algo sac`) at 200k environment steps, the
+comparison of the paper's Table 1 on today's environments.
+
+    python3 scripts/bench_online.py --envs HalfCheetah-v5,Hopper-v5 --seeds 0 --steps 200000
+    python3 scripts/bench_online.py --table            # only rewrite the report
+    python3 scripts/bench_online.py --table --partial  # also report unfinished runs (marked)
+
+Each run is `lvrep online` into runs/online-bench/<algo>-<env>-seed<seed>/
+(resumed when the directory holds it, so a stopped sitting continues); a
+finished run's online.json is copied to
+reports/benchmarks/online-runs/<algo>-<env>-seed<seed>.json (committed), from
+which reports/benchmarks/online.md is written: the mean return of the
+evaluations at the budget (mean ± std over seeds), the paper's number for
+the same algorithm and task, the wall time, and the learning curves
+(reports/benchmarks/curves/online-<env>.svg, lvrep's own plot would need a
+run: these are drawn with matplotlib when it is installed, else left out).
+Both algorithms use `lvrep online`'s defaults (the paper's sizes) unless
+--config names a TOML with other fields.
+"""
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "reports/benchmarks"
+# The paper's Table 1 (200k steps, the MBBL versions of the tasks: Hopper
+# with early termination), mean ± std over 4 seeds: LV-Rep-C and SAC (3-layer).
+PAPER = {
+    ("lvrep", "HalfCheetah"): (5557.6, 439.5),
+    ("sac", "HalfCheetah"): (4000.7, 202.1),
+    ("lvrep", "Hopper"): (2204.8, 496.0),
+    ("sac", "Hopper"): (1815.5, 655.1),
+    ("lvrep", "Walker2d"): (2523.5, 333.9),
+    ("sac", "Walker2d"): (2216.4, 678.7),
+    ("lvrep", "Ant"): (2511.8, 460.0),
+    ("sac", "Ant"): (2012.7, 571.3),
+}
+
+
+def run_dir(algo, env, seed):
+    return ROOT / "runs/online-bench" / f"{algo}-{env}-seed{seed}"
+
+
+def result_file(a, algo, env, seed):
+    return a.results / "online-runs" / f"{algo}-{env}-seed{seed}.json"
+
+
+def run(a, algo, env, seed):
+    exe = os.environ.get("LVREP", str(ROOT / "target/release/lvrep"))
+    args = [exe, "--no-progress", "online", "--env", env, "--algo", algo,
+            "--steps", str(a.steps), "--seed", str(seed), "--out", str(run_dir(algo, env, seed))]
+    if a.config:
+        args += ["--config", str(a.config)]
+    print(" ".join(args), flush=True)
+    if subprocess.run(args).returncode != 0:
+        sys.exit(f"lvrep online {algo} {env} seed {seed} failed")
+    out = result_file(a, algo, env, seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy(run_dir(algo, env, seed) / "online.json", out)
+
+
+def latest_partial(algo, env, seed):
+    """The curve of an unfinished run, from its last checkpoint."""
+    cks = sorted((run_dir(algo, env, seed) / "checkpoints").glob("step-*/state/state.json"))
+    if not cks:
+        return None
+    s = json.loads(cks[-1].read_text())
+    return {"curve": s["curve"], "steps": s["step"], "partial": True}
+
+
+def table(a):
+    runs = {}
+    for f in sorted((a.results / "online-runs").glob("*.json")):
+        algo, rest = f.stem.split("-", 1)
+        env, seed = rest.rsplit("-seed", 1)
+        runs[(algo, env, int(seed))] = json.loads(f.read_text())
+    if a.partial:
+        for d in sorted((ROOT / "runs/online-bench").glob("*-seed*")):
+            algo, rest = d.name.split("-", 1)
+            env, seed = rest.rsplit("-seed", 1)
+            key = (algo, env, int(seed))
+            if key not in runs and (p := latest_partial(algo, env, int(seed))):
+                runs[key] = p
+    md = ["# Online benchmark: LV-Rep against SAC", "",
+          "Mean return of the deterministic policy's evaluation at the last step",
+          "(10 episodes), mean ± std over seeds; the paper's Table 1 (200k steps,",
+          "MBBL's task versions, 4 seeds) beside it. Made by `scripts/bench_online.py`;",
+          "the runs are in `reports/benchmarks/online-runs/`.", "",
+          "| env | algorithm | steps | seeds | return | paper | wall time |",
+          "|---|---|---|---|---|---|---|"]
+    groups = {}
+    for (algo, env, seed), r in runs.items():
+        groups.setdefault((env, algo), []).append(r)
+    for (env, algo), rs in sorted(groups.items()):
+        last = [r["curve"][-1]["eval"]["return_mean"] for r in rs]
+        mean = sum(last) / len(last)
+        std = (sum((x - mean) ** 2 for x in last) / len(last)) ** 0.5
+        steps = max(r.get("steps", 0) for r in rs)
+        wall = [r["curve"][-1]["seconds"] for r in rs]
+        paper = PAPER.get((algo, env.split("-")[0]))
+        mark = " (unfinished)" if any(r.get("partial") for r in rs) else ""
+        md.append(f"| {env} | {algo} | {steps}{mark} | {len(rs)} | {mean:.1f} ± {std:.1f} | "
+                  + (f"{paper[0]} ± {paper[1]}" if paper else "–")
+                  + f" | {sum(wall) / len(wall) / 3600:.1f} h |")
+    md += ["", "Why ours may differ from the paper: Gymnasium's v5 tasks, not MBBL's",
+           "(other observation and reward details, Hopper's health check), other seeds,",
+           "and our defaults where the paper gives no value (λ, α of the bonus, Σ refresh)."]
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        curves = a.results / "curves"
+        curves.mkdir(parents=True, exist_ok=True)
+        for env in sorted({e for e, _ in groups}):
+            fig, ax = plt.subplots(figsize=(6, 3.5))
+            for (e, algo), rs in sorted(groups.items()):
+                if e != env:
+                    continue
+                for r in rs:
+                    ax.plot([c["step"] for c in r["curve"]],
+                            [c["eval"]["return_mean"] for c in r["curve"]], label=algo)
+            ax.set(title=env, xlabel="environment step", ylabel="return")
+            ax.legend()
+            fig.tight_layout()
+            fig.savefig(curves / f"online-{env}.svg")
+            plt.close(fig)
+            md.append(f"\n![{env}](curves/online-{env}.svg)")
+    except ImportError:
+        pass
+    out = a.results / "online.md"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(md) + "\n")
+    print(out.read_text())
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--envs", default="HalfCheetah-v5,Hopper-v5")
+    ap.add_argument("--algos", default="sac,lvrep")
+    ap.add_argument("--seeds", default="0")
+    ap.add_argument("--steps", type=int, default=200_000)
+    ap.add_argument("--config", type=Path)
+    ap.add_argument("--table", action="store_true")
+    ap.add_argument("--partial", action="store_true")
+    ap.add_argument("--results", type=Path, default=RESULTS)
+    a = ap.parse_args()
+    if not a.table:
+        for env in a.envs.split(","):
+            for algo in a.algos.split(","):
+                for seed in map(int, a.seeds.split(",")):
+                    if not result_file(a, algo, env, seed).exists():
+                        run(a, algo, env, seed)
+    table(a)
+
+
+if __name__ == "__main__":
+    main()
