@@ -1,8 +1,13 @@
-//! `online`: a policy learned by acting in a MuJoCo environment, the way
-//! the behaviour policies of the benchmark datasets are made. `sac` is
-//! plain soft actor-critic: the actor, the critic MLP and the update of
-//! `train` ([`crate::policy::train::sac`]), with the critics on (s, a) and
-//! no penalty.
+//! `online`: a policy learned by acting in a MuJoCo environment. `sac` is
+//! plain soft actor-critic (how the behaviour policies of the benchmark
+//! datasets are made): the actor, the critic MLP and the update of `train`
+//! ([`crate::policy::train::sac`]), with the critics on (s, a) and no
+//! penalty. `lvrep` is the paper's Algorithm 1 (`Latent` below): a latent model
+//! trained by ELBO on the growing buffer with a target latent network, the
+//! critics on its φ, and the UCB bonus b = α φᵀΣ⁻¹φ added to the reward;
+//! Σ is recomputed over the whole buffer every `sigma_refresh_every` steps
+//! (φ moves with the model, so rank-one updates would mix the features of
+//! old models into Σ).
 //!
 //! The run writes into its output directory:
 //! ```text
