@@ -291,6 +291,29 @@ fn online_bad_input_is_exit_code_1() {
     let args = with(&["--env", "Hopper-v5", "--out", "run"]);
     let e = run_bad(dir, &args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(e.contains("up to step 100, past the 20 steps"), "{e}");
+
+    // A directory another run holds (its lock, taken here) is refused, and
+    // what a killed run left half-written is cleared by the next one.
+    let lock = std::fs::File::open(dir.join("run/run.lock")).unwrap();
+    lock.try_lock().unwrap();
+    let again = [
+        "online",
+        "--env",
+        "Hopper-v5",
+        "--steps",
+        "100",
+        "--config",
+        "online.toml",
+        "--out",
+        "run",
+    ];
+    let e = run_bad(dir, &again);
+    assert!(e.contains("another `lvrep online` is running"), "{e}");
+    drop(lock);
+    let stale = dir.join("run/checkpoints/.lvrep-tmp-killed");
+    std::fs::create_dir_all(&stale).unwrap();
+    run_ok(dir, &again);
+    assert!(!stale.exists());
 }
 
 /// `--algo lvrep` (the paper's Algorithm 1): the latent model trains from

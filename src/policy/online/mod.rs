@@ -351,7 +351,7 @@ fn run_on_this_thread(
     progress: &dyn Progress,
     eval_threads: usize,
 ) -> Result<OnlineReport> {
-    state::claim(out, id, config)?;
+    let _lock = state::claim(out, id, config)?;
     let device = crate::model::inference_device().autodiff();
     let spec = crate::sim::env_spec(id).map_err(train::Error::from)?;
     let mut run = Run::new(&spec, config, device, eval_threads)?;

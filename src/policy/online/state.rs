@@ -20,6 +20,7 @@ use super::{
     BEST_DIR, CHECKPOINTS_DIR, CURVE_FILE, Error, OnlineConfig, OnlineReport, OnlineRow, PLOT_FILE,
     POLICY_DIR, REPLAY_FILE, REPORT_FILE, Result, Run, Window, rng_at, stream,
 };
+use crate::cache::lock::EntryLock;
 use crate::env::EnvId;
 use crate::policy::format;
 use crate::policy::train::EvalPoint;
@@ -82,11 +83,45 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     crate::io::write_atomic(path, &bytes).map_err(|(path, source)| Error::Io { path, source })
 }
 
+/// The lock a running run holds in its directory.
+const LOCK_FILE: &str = "run.lock";
+
 /// Takes `out` for this run: writes `run.json` into a new or empty
 /// directory, accepts one that holds the same run (its `steps` may differ:
 /// a run is continued to more steps, or resumed to fewer than it was
-/// planned for if it has not passed them), refuses anything else.
-pub fn claim(out: &Path, env: EnvId, config: &OnlineConfig) -> Result<()> {
+/// planned for if it has not passed them), refuses anything else. The
+/// returned lock keeps a second `lvrep online` out of the directory while
+/// this one runs; under it, what a killed run left half-written is removed.
+pub fn claim(out: &Path, env: EnvId, config: &OnlineConfig) -> Result<EntryLock> {
+    check_run_file(out, env, config)?;
+    let path = out.join(LOCK_FILE);
+    let lock = EntryLock::try_acquire(&path)
+        .map_err(|e| Error::OutDir {
+            path: path.clone(),
+            msg: e.to_string(),
+        })?
+        .ok_or_else(|| Error::OutDir {
+            path: out.to_path_buf(),
+            msg: "another `lvrep online` is running in this directory".into(),
+        })?;
+    let dir = out.join(CHECKPOINTS_DIR);
+    if dir.exists() {
+        for entry in std::fs::read_dir(&dir).map_err(Error::io(&dir))? {
+            let entry = entry.map_err(Error::io(&dir))?;
+            if entry
+                .file_name()
+                .to_string_lossy()
+                .starts_with(".lvrep-tmp-")
+            {
+                let p = entry.path();
+                std::fs::remove_dir_all(&p).map_err(Error::io(&p))?;
+            }
+        }
+    }
+    Ok(lock)
+}
+
+fn check_run_file(out: &Path, env: EnvId, config: &OnlineConfig) -> Result<()> {
     let mine = RunFile {
         env: env.to_string(),
         config: config.clone(),
