@@ -31,9 +31,11 @@ lint: setup-system
 	$(CARGO) fmt --check
 	$(CARGO) clippy --locked --all-targets -- -D warnings
 
-## Everything CI runs: formatting, lints, unit and integration tests (with the Python peers).
+## Everything CI runs: formatting, lints, unit and integration tests (with the Python peers),
+## then the regression check of pipelines/ci-*.toml against reports/baseline/.
 test: setup lint
 	$(CARGO) test --locked
+	$(CARGO) run --locked --quiet -- --no-progress regress
 
 ## Regenerate the dataset suite (datasets/suite.toml) and check every file against its manifest's SHA-256.
 ## `scripts/datasets.py --write` rewrites them; `--size large` makes the large versions into datasets/large/.
