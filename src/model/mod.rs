@@ -125,14 +125,19 @@ impl Error {
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
-/// The device inference runs on: the `flex` CPU backend, or CUDA device 0
-/// with the `gpu` feature.
+/// The device inference runs on: the `flex` CPU backend; with the
+/// `gpu-cuda` feature CUDA device 0, with `gpu` the default Vulkan device
+/// (`CUBECL_WGPU_DEFAULT_DEVICE` picks another).
 pub fn inference_device() -> Device {
-    #[cfg(feature = "gpu")]
+    #[cfg(feature = "gpu-cuda")]
     {
         Device::cuda(0usize)
     }
-    #[cfg(not(feature = "gpu"))]
+    #[cfg(all(feature = "gpu", not(feature = "gpu-cuda")))]
+    {
+        Device::vulkan(burn::tensor::DeviceKind::DefaultDevice)
+    }
+    #[cfg(not(any(feature = "gpu", feature = "gpu-cuda")))]
     {
         Device::flex()
     }
