@@ -503,20 +503,19 @@ pub fn export(
         metadata.insert("env".into(), env.clone());
     }
     let mut log = LogWriter::create_with_record(out, encoding, EXPORT_METADATA_NAME, metadata)?;
-    let (od, ad) = (t.obs_dim, t.act_dim);
     for i in 0..t.len() {
-        let time = t.timestamp_ns[i].map_or(i as u64, |ns| ns.max(0) as u64);
+        let r = t.row(i);
         log.transition(
-            time,
+            r.timestamp_ns.map_or(i as u64, |ns| ns.max(0) as u64),
             &TransitionMsg {
-                episode: t.episode[i],
-                step: t.step[i],
-                obs: &t.obs[i * od..(i + 1) * od],
-                action: &t.action[i * ad..(i + 1) * ad],
-                reward: t.reward[i],
-                next_obs: &t.next_obs[i * od..(i + 1) * od],
-                terminated: t.terminated[i],
-                truncated: t.truncated[i],
+                episode: r.episode,
+                step: r.step,
+                obs: r.obs,
+                action: r.action,
+                reward: r.reward,
+                next_obs: r.next_obs,
+                terminated: r.terminated,
+                truncated: r.truncated,
             },
         )?;
     }

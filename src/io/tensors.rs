@@ -1,8 +1,36 @@
-//! Reading float32 tensors out of safetensors files: the one decoding that
-//! the policy and model checkpoints share.
+//! Float32 tensors in safetensors files: the one encoding and decoding that
+//! the policy, model and online checkpoints share.
 
 use safetensors::Dtype;
 use safetensors::tensor::TensorView;
+
+/// The safetensors bytes of named float32 tensors (`name`, `shape`,
+/// values; little-endian), with `format: pt` metadata as PyTorch's
+/// `save_file` writes it.
+pub fn encode_f32<'a>(
+    tensors: impl IntoIterator<Item = (&'a str, &'a [usize], &'a [f32])>,
+) -> Result<Vec<u8>, String> {
+    let bytes: Vec<(&str, &[usize], Vec<u8>)> = tensors
+        .into_iter()
+        .map(|(n, shape, data)| {
+            (
+                n,
+                shape,
+                data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            )
+        })
+        .collect();
+    let views = bytes
+        .iter()
+        .map(|(n, shape, b)| {
+            TensorView::new(Dtype::F32, shape.to_vec(), b)
+                .map(|v| (*n, v))
+                .map_err(|e| format!("tensor `{n}`: {e}"))
+        })
+        .collect::<Result<Vec<_>, String>>()?;
+    let meta = std::collections::HashMap::from([("format".to_string(), "pt".to_string())]);
+    safetensors::serialize(views, Some(meta)).map_err(|e| e.to_string())
+}
 
 /// The values of `t` (named `name` in messages) as f32, refusing another
 /// dtype and any non-finite value; the error says which and where.

@@ -21,7 +21,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+use safetensors::SafeTensors;
 use serde::{Deserialize, Serialize};
 
 use super::config::ModelConfig;
@@ -58,26 +58,11 @@ pub struct ModelFile {
 }
 
 fn encode(tensors: &BTreeMap<String, Named>) -> std::result::Result<Vec<u8>, String> {
-    let bytes: Vec<(&String, &Vec<usize>, Vec<u8>)> = tensors
-        .iter()
-        .map(|(n, t)| {
-            (
-                n,
-                &t.shape,
-                t.data.iter().flat_map(|x| x.to_le_bytes()).collect(),
-            )
-        })
-        .collect();
-    let views = bytes
-        .iter()
-        .map(|(n, shape, b)| {
-            TensorView::new(Dtype::F32, shape.to_vec(), b)
-                .map(|v| (n.as_str(), v))
-                .map_err(|e| format!("tensor `{n}`: {e}"))
-        })
-        .collect::<std::result::Result<Vec<_>, String>>()?;
-    let meta = std::collections::HashMap::from([("format".to_string(), "pt".to_string())]);
-    safetensors::serialize(views, Some(meta)).map_err(|e| e.to_string())
+    crate::io::tensors::encode_f32(
+        tensors
+            .iter()
+            .map(|(n, t)| (n.as_str(), t.shape.as_slice(), t.data.as_slice())),
+    )
 }
 
 fn decode(path: &Path, bytes: &[u8]) -> Result<BTreeMap<String, Named>> {

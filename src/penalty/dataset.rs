@@ -128,6 +128,19 @@ pub fn fit(
     config: &PenaltyConfig,
     progress: &dyn Progress,
 ) -> Result<(Penalty, Vec<f64>)> {
+    let penalty = sigma(model, obs, act, config, progress)?;
+    let b = query(model, &penalty, obs, act, progress)?;
+    Ok((penalty, b))
+}
+
+/// [`fit`] without b: Σ over every (obs, action) row and its factor.
+pub fn sigma(
+    model: &LatentModel,
+    obs: &[f32],
+    act: &[f32],
+    config: &PenaltyConfig,
+    progress: &dyn Progress,
+) -> Result<Penalty> {
     config.validate()?;
     let rff = match model.kind() {
         LatentKind::Gaussian => Some((
@@ -137,9 +150,7 @@ pub fn fit(
         LatentKind::Categorical => None,
     };
     let scalars = (config.lambda, config.alpha, config.form);
-    let penalty = accumulate(model, rff, scalars, obs, act, progress)?;
-    let b = query(model, &penalty, obs, act, progress)?;
-    Ok((penalty, b))
+    accumulate(model, rff, scalars, obs, act, progress)
 }
 
 /// The penalty `template` would be for `model`: Σ of this model's φ with

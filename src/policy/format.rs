@@ -20,7 +20,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+use safetensors::SafeTensors;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
@@ -316,23 +316,11 @@ pub fn decode_weights(path: &Path, bytes: &[u8], config: &PolicyConfig) -> Resul
 /// name as the format requires), with `format: pt` metadata as PyTorch's
 /// `save_file` writes it.
 pub fn encode_weights(tensors: &Tensors) -> Result<Vec<u8>, String> {
-    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
-        .iter()
-        .map(|(n, t)| {
-            let b = t.data.iter().flat_map(|x| x.to_le_bytes()).collect();
-            (n.clone(), t.shape.clone(), b)
-        })
-        .collect();
-    let views = bytes
-        .iter()
-        .map(|(n, shape, b)| {
-            TensorView::new(Dtype::F32, shape.clone(), b)
-                .map(|v| (n.clone(), v))
-                .map_err(|e| format!("tensor `{n}`: {e}"))
-        })
-        .collect::<Result<Vec<_>, String>>()?;
-    let meta = std::collections::HashMap::from([("format".to_string(), "pt".to_string())]);
-    safetensors::serialize(views, Some(meta)).map_err(|e| e.to_string())
+    crate::io::tensors::encode_f32(
+        tensors
+            .iter()
+            .map(|(n, t)| (n.as_str(), t.shape.as_slice(), t.data.as_slice())),
+    )
 }
 
 /// Writes a policy directory at `dir` (which must not exist yet): both files
@@ -346,6 +334,17 @@ pub fn save(dir: &Path, config: &PolicyConfig, tensors: &Tensors) -> Result<Stri
     )
     .map_err(|(path, source)| Error::Io { path, source })?;
     Ok(content_hash(&config_bytes, &weights))
+}
+
+/// Writes the two files of a policy into the existing directory `dir` (one
+/// being assembled under a temporary name, which its caller renames).
+pub fn write_into(dir: &Path, config: &PolicyConfig, tensors: &Tensors) -> Result<(), Error> {
+    let (config_bytes, weights) = encode(dir, config, tensors)?;
+    for (name, bytes) in [(CONFIG_FILE, config_bytes), (WEIGHTS_FILE, weights)] {
+        let path = dir.join(name);
+        std::fs::write(&path, bytes).map_err(|source| Error::Io { path, source })?;
+    }
+    Ok(())
 }
 
 /// The bytes of `config.json` and `actor.safetensors` of a policy to be

@@ -258,7 +258,7 @@ pub fn load(path: &Path) -> Result<Option<Baseline>, Error> {
         })
 }
 
-/// Writes a baseline (pretty JSON, one metric a line block, atomically).
+/// Writes a baseline (pretty JSON, atomically).
 pub fn save(path: &Path, b: &Baseline) -> Result<(), Error> {
     let mut text = serde_json::to_string_pretty(b).map_err(|e| Error::Baseline {
         path: path.to_path_buf(),
@@ -271,8 +271,8 @@ pub fn save(path: &Path, b: &Baseline) -> Result<(), Error> {
             source,
         })?;
     }
-    super::write_atomic(path, &text)
-        .map_err(|super::Error::Io { path, source }| Error::Io { path, source })
+    crate::io::write_atomic(path, text.as_bytes())
+        .map_err(|(path, source)| Error::Io { path, source })
 }
 
 /// The comparison as text lines: every metric, old and new, the tolerance,

@@ -227,14 +227,7 @@ fn write_outputs(
 ) -> Result<serde_json::Value, Error> {
     // The policy files at the top of the output, so `--out DIR` is a policy
     // directory (the output is a temporary directory until the stage ends).
-    let (config_bytes, weights) =
-        crate::policy::format::encode(dir, &out.last.config, &out.last.tensors)?;
-    for (f, bytes) in [
-        (crate::policy::format::CONFIG_FILE, config_bytes),
-        (crate::policy::format::WEIGHTS_FILE, weights),
-    ] {
-        std::fs::write(dir.join(f), bytes).map_err(io_err(&dir.join(f)))?;
-    }
+    crate::policy::format::write_into(dir, &out.last.config, &out.last.tensors)?;
     if let Some(b) = &out.best {
         crate::policy::format::save(&dir.join(BEST_DIR), &b.config, &b.tensors)?;
     }

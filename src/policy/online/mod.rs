@@ -37,7 +37,7 @@ mod state;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use rand::{RngExt, SeedableRng};
+use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -213,6 +213,9 @@ struct Latent {
     trainer: LatentTrainer,
     penalty: Penalty,
     features: FeatureMap,
+    /// Whether Σ is of the current target network (refreshed since its
+    /// last update), so a checkpoint need not refresh it again.
+    current: bool,
 }
 
 impl Latent {
@@ -243,7 +246,7 @@ impl Latent {
         );
         let mut trainer = LatentTrainer::new(&model, train::rng(c.seed, stream::LATENT), device);
         trainer.online = state::with_ids(trainer.online, state::LATENT_IDS);
-        let (penalty, _) = crate::penalty::dataset::fit(
+        let penalty = crate::penalty::dataset::sigma(
             &model,
             &buffer.obs[..first * od],
             &buffer.action[..first * ad],
@@ -256,6 +259,7 @@ impl Latent {
             trainer,
             penalty,
             features,
+            current: false,
         })
     }
 
@@ -271,6 +275,7 @@ impl Latent {
         )
         .map_err(train::Error::from)?;
         self.features = FeatureMap::new(&m, &self.penalty, device)?;
+        self.current = true;
         Ok(())
     }
 }
@@ -412,7 +417,7 @@ fn run_on_this_thread(
             }
             // Σ is refreshed at a checkpoint, so a resume recomputes it
             // from the saved target network and buffer, to the bit.
-            if let Some(l) = run.latent.as_mut() {
+            if let Some(l) = run.latent.as_mut().filter(|l| !l.current) {
                 l.refresh(&run.buffer, &run.device)?;
             }
             let elapsed = run.seconds_before + started.elapsed().as_secs_f64();
@@ -538,7 +543,7 @@ impl<'a> Run<'a> {
             truncated: s.truncated && !s.terminated,
             timestamp_ns: Some(self.step as i64 * dt_ns),
         });
-        self.not_done.push(if s.terminated { 0.0 } else { 1.0 });
+        self.not_done.extend(train::not_done(&[s.terminated]));
         self.step += 1;
         self.episode_step += 1;
         self.episode_return += s.reward;
@@ -580,6 +585,7 @@ impl<'a> Run<'a> {
                 l.refresh(&self.buffer, &self.device)?;
             } else {
                 l.features.set_networks(l.trainer.target());
+                l.current = false;
             }
         }
         let table = Table::view(&self.buffer, &self.not_done);
@@ -717,12 +723,4 @@ impl<'a> Run<'a> {
             config: self.config.clone(),
         })
     }
-}
-
-/// A generator of `seed`'s `stream` at word position `pos` (a checkpoint's).
-fn rng_at(seed: u64, stream: u64, pos: u128) -> ChaCha8Rng {
-    let mut r = ChaCha8Rng::seed_from_u64(seed);
-    r.set_stream(stream);
-    r.set_word_pos(pos);
-    r
 }

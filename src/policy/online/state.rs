@@ -13,12 +13,13 @@ use std::path::{Path, PathBuf};
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::optim::{ModuleOptimizer, OptimizerRecord};
 use burn::tensor::{Tensor, TensorData};
-use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+use rand_chacha::ChaCha8Rng;
+use safetensors::SafeTensors;
 use serde::{Deserialize, Serialize};
 
 use super::{
     BEST_DIR, CHECKPOINTS_DIR, CURVE_FILE, Error, OnlineConfig, OnlineReport, OnlineRow, PLOT_FILE,
-    POLICY_DIR, REPLAY_FILE, REPORT_FILE, Result, Run, Window, rng_at, stream,
+    POLICY_DIR, REPLAY_FILE, REPORT_FILE, Result, Run, Window, stream,
 };
 use crate::cache::lock::EntryLock;
 use crate::env::EnvId;
@@ -351,44 +352,32 @@ pub fn save(out: &Path, run: &Run<'_>, seconds: f64) -> Result<()> {
         .tempdir_in(&dir)
         .map_err(Error::io(&dir))?;
     let at = tmp.path();
-    let (config_bytes, weights) = format::encode(at, &run.frame.config, &run.actor.tensors()?)?;
-    for (name, bytes) in [
-        (format::CONFIG_FILE, config_bytes),
-        (format::WEIGHTS_FILE, weights),
-    ] {
-        let p = at.join(name);
-        std::fs::write(&p, bytes).map_err(Error::io(&p))?;
-    }
+    format::write_into(at, &run.frame.config, &run.actor.tensors()?)?;
     crate::dataset::parquet::write(&at.join(REPLAY_FILE), &run.meta(), &run.buffer)?;
 
     let state = at.join(STATE_DIR);
     std::fs::create_dir(&state).map_err(Error::io(&state))?;
-    let mut raw = Vec::new();
+    let p = state.join(LEARNER_FILE);
+    let mut named = Vec::new();
     for (what, params) in networks(run) {
         for (i, (shape, values)) in params.into_iter().enumerate() {
             if values.len() != shape.iter().product::<usize>() {
                 return Err(Error::OutDir {
-                    path: state.join(LEARNER_FILE),
+                    path: p,
                     msg: format!("{what}.{i} could not be read from the network"),
                 });
             }
-            let bytes: Vec<u8> = values.iter().flat_map(|x| x.to_le_bytes()).collect();
-            raw.push((format!("{what}.{i}"), shape, bytes));
+            named.push((format!("{what}.{i}"), shape, values));
         }
     }
-    let mut views = Vec::with_capacity(raw.len());
-    for (name, shape, bytes) in &raw {
-        let view =
-            TensorView::new(Dtype::F32, shape.clone(), bytes).map_err(|e| Error::OutDir {
-                path: state.join(LEARNER_FILE),
-                msg: e.to_string(),
-            })?;
-        views.push((name.clone(), view));
-    }
-    let p = state.join(LEARNER_FILE);
-    let bytes = safetensors::serialize(views, None).map_err(|e| Error::OutDir {
+    let bytes = crate::io::tensors::encode_f32(
+        named
+            .iter()
+            .map(|(n, shape, v)| (n.as_str(), shape.as_slice(), v.as_slice())),
+    )
+    .map_err(|msg| Error::OutDir {
         path: p.clone(),
-        msg: e.to_string(),
+        msg,
     })?;
     std::fs::write(&p, bytes).map_err(Error::io(&p))?;
     let optimisers = [
@@ -464,11 +453,7 @@ pub fn load(dir: &Path, run: &mut Run<'_>) -> Result<()> {
             ),
         ));
     }
-    run.not_done = buffer
-        .terminated
-        .iter()
-        .map(|&t| if t { 0.0 } else { 1.0 })
-        .collect();
+    run.not_done = crate::policy::train::not_done(&buffer.terminated);
     run.buffer = buffer;
 
     if saved.latent_rng.is_some() {
@@ -490,14 +475,7 @@ pub fn load(dir: &Path, run: &mut Run<'_>) -> Result<()> {
             let t = st
                 .tensor(&name)
                 .map_err(|e| bad(&p, format!("{name}: {e}")))?;
-            if t.dtype() != Dtype::F32 {
-                return Err(bad(&p, format!("{name} is not float32")));
-            }
-            let v: Vec<f32> = t
-                .data()
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect();
+            let v = crate::io::tensors::finite_f32(&name, &t).map_err(|msg| bad(&p, msg))?;
             values.push((t.shape().to_vec(), v));
         }
         groups.insert(what, values);
@@ -526,25 +504,23 @@ pub fn load(dir: &Path, run: &mut Run<'_>) -> Result<()> {
         *opt = opt.clone().load_record(record);
     }
 
+    // A generator of the run's seed, at its saved position in `stream`.
     let seed = run.config.seed;
-    let mut pos = Vec::new();
-    for s in &saved.rng_positions {
-        pos.push(
-            s.parse::<u128>()
-                .map_err(|_| bad(&state.join(STATE_FILE), format!("rng position `{s}`")))?,
-        );
-    }
-    if let [e, r, b, n] = pos[..] {
-        run.rngs.explore = rng_at(seed, stream::EXPLORE, e);
-        run.rngs.reset = rng_at(seed, stream::RESET, r);
-        run.rngs.batch = rng_at(seed, stream::BATCH, b);
-        run.rngs.noise = rng_at(seed, stream::NOISE, n);
-    }
-    if let (Some(l), Some(pos)) = (run.latent.as_mut(), &saved.latent_rng) {
+    let rng_at = |stream: u64, pos: &str| -> Result<ChaCha8Rng> {
         let pos = pos
             .parse::<u128>()
             .map_err(|_| bad(&state.join(STATE_FILE), format!("rng position `{pos}`")))?;
-        l.trainer.rng = rng_at(seed, stream::LATENT, pos);
+        let mut r = crate::policy::train::rng(seed, stream);
+        r.set_word_pos(pos);
+        Ok(r)
+    };
+    let [e, r, b, n] = &saved.rng_positions;
+    run.rngs.explore = rng_at(stream::EXPLORE, e)?;
+    run.rngs.reset = rng_at(stream::RESET, r)?;
+    run.rngs.batch = rng_at(stream::BATCH, b)?;
+    run.rngs.noise = rng_at(stream::NOISE, n)?;
+    if let (Some(l), Some(pos)) = (run.latent.as_mut(), &saved.latent_rng) {
+        l.trainer.rng = rng_at(stream::LATENT, pos)?;
         // The checkpoint refreshed Σ from this target network (module docs).
         l.refresh(&run.buffer, &run.device)?;
     }

@@ -306,13 +306,8 @@ pub(crate) struct Table<'a> {
 
 impl<'a> Table<'a> {
     fn of(data: &'a Transitions) -> Table<'a> {
-        let not_done: Vec<f32> = data
-            .terminated
-            .iter()
-            .map(|&t| if t { 0.0 } else { 1.0 })
-            .collect();
         Table {
-            not_done: Cow::Owned(not_done),
+            not_done: Cow::Owned(not_done(&data.terminated)),
             ..Table::view(data, &[])
         }
     }
@@ -378,6 +373,14 @@ impl<'a> Table<'a> {
             out[4].push(self.not_done[i]);
         }
     }
+}
+
+/// 1 − terminated, the bootstrap mask of each row.
+pub(crate) fn not_done(terminated: &[bool]) -> Vec<f32> {
+    terminated
+        .iter()
+        .map(|&t| if t { 0.0 } else { 1.0 })
+        .collect()
 }
 
 /// `real` rows from the dataset and the rest of `size` from the model
