@@ -154,7 +154,9 @@ pub fn build(
             return Err(Error::Interrupted);
         }
         let got = read_one(path, spec, progress)?;
-        let t = got.transitions.normalise();
+        // The source's hash is read from the file while its rows are sorted.
+        let (t, sha256) = rayon::join(|| got.transitions.normalise(), || sha256_file(path));
+        let sha256 = sha256?;
         if t.is_empty() {
             return Err(Error::input(
                 path,
@@ -203,7 +205,7 @@ pub fn build(
         });
         sources.push(Source {
             path: path.display().to_string(),
-            sha256: sha256_file(path)?,
+            sha256,
             format: got.format.into(),
         });
         match &mut all {

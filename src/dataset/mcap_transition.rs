@@ -11,6 +11,7 @@ use super::{DropCounts, Error, Ingested, ReadOptions, Result, Row, Transitions, 
 use crate::io::json::Cursor;
 use crate::io::mcap::{Raw, read_topics_with};
 use crate::progress::Progress;
+use rayon::slice::ParallelSliceMut;
 
 /// The topic `lvrep collect` writes and `ingest` reads by default.
 pub const DEFAULT_TOPIC: &str = "/lvrep/transition";
@@ -229,7 +230,7 @@ pub fn read(path: &Path, opts: &ReadOptions, progress: &dyn Progress) -> Result<
     )?;
     let transitions =
         t.ok_or_else(|| Error::input(path, format!("topic {topic} has no messages")))?;
-    keys.sort_unstable();
+    keys.par_sort_unstable();
     if let Some(w) = keys.windows(2).find(|w| w[0].0 == w[1].0) {
         return Err(Error::input(
             path,

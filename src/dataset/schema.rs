@@ -10,6 +10,7 @@ use arrow::array::{
     UInt32Array,
 };
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Parquet key-value metadata key holding [`DatasetMeta`] as JSON.
@@ -119,6 +120,18 @@ pub struct Transitions {
     pub timestamp_ns: Vec<Option<i64>>,
 }
 
+/// Rows `perm` of a column of `dim` values a row, in that order (in
+/// parallel: the copy is memory-bound and a dataset may be large).
+fn gather<T: Copy + Default + Send + Sync>(src: &[T], dim: usize, perm: &[usize]) -> Vec<T> {
+    let mut out = vec![T::default(); perm.len() * dim];
+    if dim > 0 {
+        out.par_chunks_mut(dim)
+            .zip(perm.par_iter())
+            .for_each(|(row, &i)| row.copy_from_slice(&src[i * dim..(i + 1) * dim]));
+    }
+    out
+}
+
 impl Transitions {
     pub fn new(obs_dim: usize, act_dim: usize) -> Self {
         Transitions {
@@ -205,11 +218,19 @@ impl Transitions {
 
     /// The rows in the order `perm` gives.
     pub fn permuted(&self, perm: &[usize]) -> Transitions {
-        let mut out = Transitions::with_capacity(self.obs_dim, self.act_dim, perm.len());
-        for &i in perm {
-            out.push(&self.row(i));
+        Transitions {
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            episode: gather(&self.episode, 1, perm),
+            step: gather(&self.step, 1, perm),
+            obs: gather(&self.obs, self.obs_dim, perm),
+            action: gather(&self.action, self.act_dim, perm),
+            reward: gather(&self.reward, 1, perm),
+            next_obs: gather(&self.next_obs, self.obs_dim, perm),
+            terminated: gather(&self.terminated, 1, perm),
+            truncated: gather(&self.truncated, 1, perm),
+            timestamp_ns: gather(&self.timestamp_ns, 1, perm),
         }
-        out
     }
 
     /// Number of distinct episodes (rows of one episode are contiguous).
@@ -231,8 +252,18 @@ impl Transitions {
     /// nor truncated (its episode's true end was dropped, or the log ended),
     /// it becomes truncated, since the dataset's episode ends there.
     pub fn normalise(self) -> Transitions {
-        let mut perm: Vec<usize> = (0..self.len()).collect();
-        perm.sort_by_key(|&i| (self.episode[i], self.step[i]));
+        // (episode, step, row) is unique, so the unstable sort orders rows
+        // of equal (episode, step) by their position, as a stable sort would.
+        let mut keys: Vec<(u64, usize)> = (0..self.len())
+            .map(|i| {
+                (
+                    (u64::from(self.episode[i]) << 32) | u64::from(self.step[i]),
+                    i,
+                )
+            })
+            .collect();
+        keys.par_sort_unstable();
+        let perm: Vec<usize> = keys.into_iter().map(|(_, i)| i).collect();
         let sorted = perm.windows(2).all(|w| w[0] < w[1]);
         let mut t = if sorted { self } else { self.permuted(&perm) };
         let n = t.len();

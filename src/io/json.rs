@@ -190,9 +190,97 @@ impl<'a> Cursor<'a> {
     }
 
     /// A number as the nearest f64; `None` beyond the f64 range.
+    ///
+    /// One pass over the token gathers its significant digits and decimal
+    /// exponent; when the digits fit 2^53 and the exponent is within ±22,
+    /// both are exact f64s and one multiplication or division rounds
+    /// correctly (Clinger's fast path, which covers the numbers loggers
+    /// write at float32 precision). Anything else goes to `fast-float2`.
     pub fn number(&mut self) -> Option<f64> {
-        let (t, _) = self.number_token()?;
-        let x: f64 = fast_float2::parse(t).ok()?;
+        /// The powers of ten an f64 holds exactly.
+        const POW10: [f64; 23] = [
+            1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
+            1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+        ];
+        self.ws();
+        let d = self.data;
+        let start = self.pos;
+        let mut i = start;
+        let negative = d.get(i) == Some(&b'-');
+        if negative {
+            i += 1;
+        }
+        // The significant digits (leading zeros skipped), while they fit.
+        let (mut m, mut sig, mut fits) = (0u64, 0u32, true);
+        let mut digit = |c: u8| {
+            if m == 0 && c == b'0' {
+                return;
+            }
+            if sig == 19 {
+                fits = false;
+                return;
+            }
+            m = m * 10 + u64::from(c - b'0');
+            sig += 1;
+        };
+        let mut e10: i64 = 0;
+        match d.get(i) {
+            Some(b'0') => i += 1,
+            Some(b'1'..=b'9') => {
+                while let Some(&c) = d.get(i).filter(|c| c.is_ascii_digit()) {
+                    digit(c);
+                    i += 1;
+                }
+            }
+            _ => return None,
+        }
+        if d.get(i) == Some(&b'.') {
+            i += 1;
+            let first = i;
+            while let Some(&c) = d.get(i).filter(|c| c.is_ascii_digit()) {
+                digit(c);
+                e10 -= 1;
+                i += 1;
+            }
+            if i == first {
+                return None;
+            }
+        }
+        if let Some(b'e' | b'E') = d.get(i) {
+            i += 1;
+            let sign = match d.get(i) {
+                Some(b'-') => {
+                    i += 1;
+                    -1
+                }
+                Some(b'+') => {
+                    i += 1;
+                    1
+                }
+                _ => 1,
+            };
+            let first = i;
+            let mut e = 0i64;
+            while let Some(&c) = d.get(i).filter(|c| c.is_ascii_digit()) {
+                e = (e * 10 + i64::from(c - b'0')).min(1 << 20);
+                i += 1;
+            }
+            if i == first {
+                return None;
+            }
+            e10 += sign * e;
+        }
+        self.pos = i;
+        if fits && m <= 1 << 53 && (-22..=22).contains(&e10) {
+            let x = m as f64;
+            let x = if e10 >= 0 {
+                x * POW10[e10 as usize]
+            } else {
+                x / POW10[(-e10) as usize]
+            };
+            return Some(if negative { -x } else { x });
+        }
+        let x: f64 = fast_float2::parse(&d[start..i]).ok()?;
         x.is_finite().then_some(x)
     }
 
@@ -244,6 +332,71 @@ impl<'a> Cursor<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The one-pass number reader gives fast-float2's f64 to the bit on
+    /// what its fast path takes and on what it hands over: short decimals,
+    /// float32 values widened, 17-digit shortest forms, 19 and 20
+    /// significant digits, leading zeros, exponents at and past ±22,
+    /// negative zero; and it stops where the JSON number ends.
+    #[test]
+    fn numbers_read_as_fast_float_reads_them() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut tokens: Vec<String> = [
+            "0",
+            "-0",
+            "0.0",
+            "-0.0",
+            "1",
+            "-1",
+            "0.5",
+            "-3.99609375",
+            "0.00390625",
+            "9007199254740992",
+            "9007199254740993",
+            "12345678901234567890",
+            "1234567890123456789",
+            "0.1234567890123456789",
+            "1e22",
+            "1e23",
+            "1e-22",
+            "1e-23",
+            "123e-24",
+            "4.9e-324",
+            "2.2250738585072014e-308",
+            "1.7976931348623157e308",
+            "0e999",
+            "100000000000000000000000",
+            "0.000000000000000000000001",
+            "1E5",
+            "1e+5",
+            "-2.5E-3",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        for _ in 0..20000 {
+            let x: f64 = match rng.random_range(0..4) {
+                0 => f64::from(rng.random::<f32>() * 20.0 - 10.0),
+                1 => f64::from(rng.random_range(-1024i32..1024)) / 256.0,
+                2 => rng.random::<f64>() * 10f64.powi(rng.random_range(-30..30)),
+                _ => f64::from(rng.random::<u32>()) * 10f64.powi(rng.random_range(-25..5)),
+            };
+            tokens.push(match rng.random_range(0..3) {
+                0 => format!("{x:e}"),
+                1 => format!("{x:.prec$}", prec = rng.random_range(0..24)),
+                _ => format!("{x}"),
+            });
+        }
+        for t in &tokens {
+            let doc = format!("{t},");
+            let mut c = Cursor::new(doc.as_bytes());
+            let got = c.number().unwrap_or_else(|| panic!("{t} not read"));
+            let want: f64 = fast_float2::parse(t.as_bytes()).unwrap();
+            assert_eq!(got.to_bits(), want.to_bits(), "{t}");
+            assert!(c.eat(b','), "{t}: the cursor must stop after the number");
+        }
+    }
 
     #[test]
     fn decodes_nested_documents() {

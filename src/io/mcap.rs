@@ -1,9 +1,14 @@
 //! MCAP files: the messages of chosen topics, decoded to [`Value`] by their
 //! channel's message encoding (`json`, `protobuf`, `cdr` with `ros2msg`).
 //!
-//! Chunks are decompressed in file order (lz4, zstd or none, CRCs checked),
-//! and messages are decoded in parallel batches, delivered to the caller in
-//! file order with their log time and their index within their topic.
+//! An indexed file (a summary with chunk and message indexes that account
+//! for every message, as MCAP writers make by default) is read chunk by
+//! chunk in parallel, each chunk decompressed and its messages decoded on
+//! one thread; any other file is read in order, its chunks decompressed on
+//! one thread while its messages are decoded in parallel batches. Either
+//! way chunks are lz4, zstd or uncompressed with their CRCs checked, and
+//! messages reach the caller in file order with their log time and their
+//! index within their topic.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
@@ -14,7 +19,7 @@ use mcap::read::{Options, RawMessageStream};
 use rayon::prelude::*;
 
 use super::{Error, Value, cdr::Ros2Decoder, json, protobuf::ProtoDecoder};
-use crate::progress::{Progress, interrupted};
+use crate::progress::{Progress, Task, interrupted};
 
 /// The MCAP magic that opens every file.
 pub const MAGIC: &[u8] = b"\x89MCAP0\r\n";
@@ -331,45 +336,23 @@ pub fn read_topics_with<T: Send, E: From<Error> + Send>(
         );
     }
     let task = progress.task(&format!("reading {}", path.display()), total);
-    // One thread reads the file and decompresses its chunks while the
-    // others decode the previous batch: a bounded channel of batches keeps
-    // the two overlapped and the memory bounded.
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Batch, Error>>(2);
-    let (back, recycled) = std::sync::mpsc::channel::<Batch>();
-    let scanned = std::thread::scope(|scope| -> Result<Scan, E> {
-        let producer = scope.spawn(|| scan(&bytes, path, topics, tx, recycled));
-        // Owned here, so an early return hangs up and the producer stops.
-        let rx = rx;
-        for batch in rx.iter() {
-            let batch = batch?;
-            if interrupted() {
-                return Err(Error::Decode("interrupted".into()).into());
-            }
-            let decoded: Vec<Result<T, E>> = batch
-                .messages
-                .par_iter()
-                .map(|p| {
-                    map(Raw {
-                        topic: p.topic,
-                        log_time: p.log_time,
-                        index: p.index,
-                        data: &batch.data[p.span.clone()],
-                        decoder: &p.decoder,
-                    })
-                })
-                .collect();
-            task.inc(batch.read);
-            // The reader may have finished; a batch it will not reuse is
-            // simply dropped.
-            let _ = back.send(batch);
-            for d in decoded {
-                sink(d?)?;
+    let plan = match summary
+        .as_ref()
+        .and_then(|s| ChunkPlan::new(&bytes, path, s, topics))
+    {
+        Some(plan) => Some(plan.map_err(E::from)?),
+        None => None,
+    };
+    let scanned = match (&summary, plan) {
+        (Some(summary), Some(plan)) => {
+            read_chunks(&bytes, path, summary, &plan, map, &mut sink, &*task)?;
+            Scan {
+                counts: plan.counts,
+                seen_topics: plan.seen_topics,
             }
         }
-        producer
-            .join()
-            .map_err(|_| Error::Decode("the MCAP reader thread panicked".into()).into())
-    })?;
+        _ => read_linear(&bytes, path, topics, map, &mut sink, &*task)?,
+    };
     task.finish();
     let Scan {
         counts,
@@ -405,4 +388,272 @@ pub fn read_topics_with<T: Send, E: From<Error> + Send>(
         messages: counts,
         metadata,
     })
+}
+
+/// How an indexed file is read chunk by chunk in parallel: possible when
+/// the summary indexes every chunk with its message indexes and those
+/// account for every message of the file (so none lies outside a chunk),
+/// which is what MCAP writers produce by default. The message indexes give
+/// each chunk's count per channel without decompressing it, so every
+/// chunk knows the index within its topic of its first message.
+struct ChunkPlan<'s> {
+    /// The chunks in file order, each with the index within its topic of
+    /// its first message of each requested topic.
+    chunks: Vec<(&'s mcap::records::ChunkIndex, Vec<u64>)>,
+    /// Per channel id of a requested topic: the topic and its decoder.
+    channels: HashMap<u16, (usize, Arc<Decoder>)>,
+    /// Messages per requested topic.
+    counts: Vec<u64>,
+    /// The topics of the channels that have messages.
+    seen_topics: Vec<String>,
+}
+
+impl<'s> ChunkPlan<'s> {
+    /// `None` when the file cannot be read this way (it is then read in
+    /// order); an error for a requested channel whose decoder cannot be made.
+    fn new(
+        bytes: &[u8],
+        path: &Path,
+        summary: &'s mcap::Summary,
+        topics: &[&str],
+    ) -> Option<Result<ChunkPlan<'s>, Error>> {
+        let stats = summary.stats.as_ref()?;
+        if summary.chunk_indexes.is_empty() {
+            return None;
+        }
+        let mut chunks: Vec<&mcap::records::ChunkIndex> = summary.chunk_indexes.iter().collect();
+        chunks.sort_by_key(|c| c.chunk_start_offset);
+        let mut next = vec![0u64; topics.len()];
+        let mut per_channel: HashMap<u16, u64> = HashMap::new();
+        let mut planned = Vec::with_capacity(chunks.len());
+        for chunk in chunks {
+            let indexes = summary.read_message_indexes(bytes, chunk).ok()?;
+            planned.push((chunk, next.clone()));
+            for (ch, entries) in &indexes {
+                let n = entries.len() as u64;
+                *per_channel.entry(ch.id).or_default() += n;
+                if let Some(t) = topics.iter().position(|t| *t == ch.topic) {
+                    next[t] += n;
+                }
+            }
+        }
+        if per_channel.values().sum::<u64>() != stats.message_count {
+            return None;
+        }
+        let mut channels = HashMap::new();
+        let mut seen_topics = Vec::new();
+        for (&id, &n) in &per_channel {
+            let ch = summary.channels.get(&id)?;
+            if n == 0 {
+                continue;
+            }
+            seen_topics.push(ch.topic.clone());
+            if let Some(t) = topics.iter().position(|t| *t == ch.topic) {
+                match Decoder::for_channel(ch) {
+                    Ok(dec) => channels.insert(id, (t, Arc::new(dec))),
+                    Err(e) => {
+                        return Some(Err(Error::invalid(
+                            path,
+                            format!("topic {}: {e}", ch.topic),
+                        )));
+                    }
+                };
+            }
+        }
+        Some(Ok(ChunkPlan {
+            chunks: planned,
+            channels,
+            counts: next,
+            seen_topics,
+        }))
+    }
+}
+
+/// Reads the chunks of `plan` in parallel (each decompressed, CRC-checked
+/// and its messages mapped on one thread), a window of chunks at a time,
+/// and gives `sink` the results in file order.
+fn read_chunks<T: Send, E: From<Error> + Send>(
+    bytes: &[u8],
+    path: &Path,
+    summary: &mcap::Summary,
+    plan: &ChunkPlan<'_>,
+    map: &(dyn Fn(Raw<'_>) -> Result<T, E> + Sync),
+    sink: &mut impl FnMut(T) -> Result<(), E>,
+    task: &dyn Task,
+) -> Result<(), E> {
+    let chunk = |c: usize| -> Result<(Vec<T>, u64), E> {
+        let (index, first) = &plan.chunks[c];
+        let at = index.chunk_start_offset;
+        let bad = |e: mcap::McapError| Error::invalid(path, format!("chunk at byte {at}: {e}"));
+        let mut next = first.clone();
+        let (mut out, mut read) = (Vec::new(), 0u64);
+        for msg in summary.stream_chunk(bytes, index).map_err(bad)? {
+            let msg = msg.map_err(bad)?;
+            read += 1;
+            if let Some((t, decoder)) = plan.channels.get(&msg.channel.id) {
+                out.push(map(Raw {
+                    topic: *t,
+                    log_time: msg.log_time,
+                    index: next[*t],
+                    data: &msg.data,
+                    decoder,
+                })?);
+                next[*t] += 1;
+            }
+        }
+        // The next chunk's first indexes came from this chunk's message
+        // index: a chunk that holds other messages than it says is corrupt.
+        let want = plan.chunks.get(c + 1).map_or(&plan.counts, |(_, f)| f);
+        if next != *want {
+            return Err(Error::invalid(
+                path,
+                format!("chunk at byte {at}: its messages do not match its message index"),
+            )
+            .into());
+        }
+        Ok((out, read))
+    };
+    let window = 4 * rayon::current_num_threads().max(1);
+    let all: Vec<usize> = (0..plan.chunks.len()).collect();
+    for group in all.chunks(window) {
+        if interrupted() {
+            return Err(Error::Decode("interrupted".into()).into());
+        }
+        let decoded: Vec<Result<(Vec<T>, u64), E>> = group.par_iter().map(|&c| chunk(c)).collect();
+        for d in decoded {
+            let (out, read) = d?;
+            task.inc(read);
+            for x in out {
+                sink(x)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Reads the file in order: one thread reads it and decompresses its
+/// chunks while the others decode the previous batch (a bounded channel of
+/// batches keeps the two overlapped and the memory bounded).
+fn read_linear<T: Send, E: From<Error> + Send>(
+    bytes: &[u8],
+    path: &Path,
+    topics: &[&str],
+    map: &(dyn Fn(Raw<'_>) -> Result<T, E> + Sync),
+    sink: &mut impl FnMut(T) -> Result<(), E>,
+    task: &dyn Task,
+) -> Result<Scan, E> {
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Batch, Error>>(2);
+    let (back, recycled) = std::sync::mpsc::channel::<Batch>();
+    std::thread::scope(|scope| -> Result<Scan, E> {
+        let producer = scope.spawn(|| scan(bytes, path, topics, tx, recycled));
+        // Owned here, so an early return hangs up and the producer stops.
+        let rx = rx;
+        for batch in rx.iter() {
+            let batch = batch?;
+            if interrupted() {
+                return Err(Error::Decode("interrupted".into()).into());
+            }
+            let decoded: Vec<Result<T, E>> = batch
+                .messages
+                .par_iter()
+                .map(|p| {
+                    map(Raw {
+                        topic: p.topic,
+                        log_time: p.log_time,
+                        index: p.index,
+                        data: &batch.data[p.span.clone()],
+                        decoder: &p.decoder,
+                    })
+                })
+                .collect();
+            task.inc(batch.read);
+            // The reader may have finished; a batch it will not reuse is
+            // simply dropped.
+            let _ = back.send(batch);
+            for d in decoded {
+                sink(d?)?;
+            }
+        }
+        producer
+            .join()
+            .map_err(|_| Error::Decode("the MCAP reader thread panicked".into()).into())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::mcap_write::McapWriter;
+    use crate::progress::NoProgress;
+
+    type Seen = (usize, u64, u64, String);
+
+    fn seen(d: Decoded) -> Seen {
+        (d.topic, d.log_time, d.index, format!("{:?}", d.value))
+    }
+
+    /// The parallel chunk reader gives exactly what the in-order reader
+    /// gives (topic, log time, index within the topic, value, in file
+    /// order) on a file of several chunks, interleaved topics and a topic
+    /// not asked for.
+    #[test]
+    fn chunks_in_parallel_read_what_the_file_in_order_reads() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("log.mcap");
+        let mut w = McapWriter::create(&path, "test").unwrap();
+        let ids: Vec<u16> = ["/a", "/b", "/c"]
+            .iter()
+            .map(|t| w.add_channel(t, "json", None).unwrap())
+            .collect();
+        let pad = "x".repeat(900);
+        for i in 0..5000u32 {
+            let ch = ids[[0, 1, 2, 0, 1][i as usize % 5]];
+            let msg = format!(r#"{{"i":{i},"pad":"{pad}"}}"#);
+            w.write(ch, i, 1000 + u64::from(i), msg.as_bytes()).unwrap();
+        }
+        w.finish().unwrap();
+
+        let bytes = std::fs::read(&path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let topics = ["/b", "/a"];
+        let plan = ChunkPlan::new(&bytes, &path, &summary, &topics)
+            .expect("an indexed file")
+            .unwrap();
+        assert!(plan.chunks.len() >= 4, "{} chunks", plan.chunks.len());
+        assert_eq!(plan.counts, vec![2000, 2000]);
+
+        let mut parallel = Vec::new();
+        let stats = read_topics(&path, &topics, &NoProgress, |d| {
+            parallel.push(seen(d));
+            Ok::<_, Error>(())
+        })
+        .unwrap();
+        assert_eq!(stats.messages, vec![2000, 2000]);
+
+        let decode = |raw: Raw<'_>| -> Result<Decoded, Error> {
+            Ok(Decoded {
+                topic: raw.topic,
+                log_time: raw.log_time,
+                index: raw.index,
+                value: raw.decode().map_err(Error::Decode)?,
+            })
+        };
+        let mut linear = Vec::new();
+        let task = NoProgress.task("", None);
+        let scan = read_linear(
+            &bytes,
+            &path,
+            &topics,
+            &decode,
+            &mut |d| {
+                linear.push(seen(d));
+                Ok::<_, Error>(())
+            },
+            &*task,
+        )
+        .unwrap();
+        assert_eq!(scan.counts, vec![2000, 2000]);
+        assert_eq!(parallel.len(), 4000);
+        assert_eq!(parallel, linear);
+    }
 }
