@@ -20,8 +20,8 @@ algorithm, the average row, the wall time per run, and learning curves
 Peer settings: d3rlpy 2.8.1's algorithms with the hyperparameters of its
 D4RL reproduction scripts (written out below, in PEERS); every network on
 `--threads` torch threads. lvrep: the pipeline of pipelines/quickstart.toml's
-shape at the paper's sizes (BENCH_PIPELINE below), its cache in
-.lvrep/bench-cache.
+shape at the paper's sizes (BENCH_PIPELINE below), every stage run afresh
+(a temporary cache) so its wall time counts them all.
 """
 
 import argparse
@@ -159,16 +159,18 @@ def run_lvrep(dataset, seed, a):
                                            steps=a.steps, eval_every=a.eval_every,
                                            episodes=a.episodes))
         start = time.perf_counter()
+        # A fresh cache, so the wall time always counts fit and penalty.
         out = subprocess.run([exe, "--json", "--no-progress", "--cache-dir",
-                              str(ROOT / ".lvrep/bench-cache"), "run", str(p),
+                              str(Path(tmp) / "cache"), "run", str(p),
                               "--report-dir", str(Path(tmp) / "report")],
-                             capture_output=True, text=True)
+                             capture_output=True, text=True,
+                             env={**os.environ, "RAYON_NUM_THREADS": str(a.threads)})
         wall = time.perf_counter() - start
-    if out.returncode != 0:
-        sys.exit(f"lvrep failed on {dataset} seed {seed}:\n{out.stderr}")
-    stages = [json.loads(l) for l in out.stdout.splitlines() if l.startswith("{")]
-    policy = next(s for s in stages if s.get("name") == "policy")
-    report = json.loads((Path(policy["dir"]) / "train.json").read_text())
+        if out.returncode != 0:
+            sys.exit(f"lvrep failed on {dataset} seed {seed}:\n{out.stderr}")
+        stages = [json.loads(l) for l in out.stdout.splitlines() if l.startswith("{")]
+        policy = next(s for s in stages if s.get("name") == "policy")
+        report = json.loads((Path(policy["dir"]) / "train.json").read_text())
     env_id = next(s for s in stages if s.get("name") == "dataset")["summary"]["env"]
     curve = [{"step": r["step"], "seconds": r["seconds"], "return_mean": r["eval"]["return_mean"],
               "return_std": r["eval"]["return_std"], "score": r["eval"]["normalized_score"]}
@@ -183,11 +185,17 @@ def table(a):
         r = json.loads(f.read_text())
         rows.setdefault(r["dataset"], {}).setdefault(r["algo"], []).append(r)
     algos = sorted({al for d in rows.values() for al in d})
+    settings = sorted({json.dumps(r["settings"], sort_keys=True)
+                       for d in rows.values() for runs in d.values() for r in runs})
     md = ["# Offline benchmark: LV-Rep against d3rlpy", "",
           "D4RL normalised score of the last policy, mean ± std over seeds (seeds in brackets);",
-          "wall time per run in seconds. Made by `scripts/bench_offline.py` (how each algorithm",
-          "is set up is written there); every run is in `reports/benchmarks/runs/`.", "",
-          "| dataset | " + " | ".join(algos) + " |", "|---|" + "---|" * len(algos)]
+          "wall time per run in seconds (training and its evaluations; lvrep's includes `fit` and",
+          "`penalty`). `behaviour` is the dataset's own score (its manifest). Made by",
+          "`scripts/bench_offline.py` (how each algorithm is set up is written there); every run",
+          "is in `reports/benchmarks/runs/`. Settings of the runs in this table:", ""]
+    md += [f"- `{st}`" for st in settings]
+    md += ["", "| dataset | behaviour | " + " | ".join(algos) + " |",
+           "|---|---|" + "---|" * len(algos)]
     per_algo = {al: [] for al in algos}
     for ds in sorted(rows):
         cells = []
@@ -200,9 +208,12 @@ def table(a):
             w = np.mean([r["wall_seconds"] for r in runs])
             per_algo[al].append(np.mean(s))
             cells.append(f"{np.mean(s):.1f} ± {np.std(s):.1f} [{len(s)}], {w:.0f} s")
-        md.append(f"| {ds} | " + " | ".join(cells) + " |")
+        manifest = ROOT / "datasets" / f"{ds}.manifest.json"
+        behaviour = (f"{json.loads(manifest.read_text())['normalized_score']:.1f}"
+                     if manifest.exists() else "–")
+        md.append(f"| {ds} | {behaviour} | " + " | ".join(cells) + " |")
     n = len(rows)
-    md.append("| average | " + " | ".join(
+    md.append("| average | | " + " | ".join(
         f"{np.mean(per_algo[al]):.1f}" if len(per_algo[al]) == n else "–" for al in algos) + " |")
     md += ["", "Learning curves (normalised score of the evaluations during training, mean over seeds):", ""]
     curves = a.results / "curves"
@@ -223,6 +234,10 @@ def table(a):
         fig.savefig(curves / f"{ds}.svg")
         plt.close(fig)
         md.append(f"![{ds}](curves/{ds}.svg)")
+    # What was measured and what it means, written by hand beside the runs.
+    notes = a.results / "offline-notes.md"
+    if notes.exists():
+        md += ["", notes.read_text().rstrip()]
     report.write_text("\n".join(md) + "\n")
     print(report.read_text())
 

@@ -336,13 +336,10 @@ pub fn read_topics_with<T: Send, E: From<Error> + Send>(
         );
     }
     let task = progress.task(&format!("reading {}", path.display()), total);
-    let plan = match summary
+    let plan = summary
         .as_ref()
         .and_then(|s| ChunkPlan::new(&bytes, path, s, topics))
-    {
-        Some(plan) => Some(plan.map_err(E::from)?),
-        None => None,
-    };
+        .transpose()?;
     let scanned = match (&summary, plan) {
         (Some(summary), Some(plan)) => {
             read_chunks(&bytes, path, summary, &plan, map, &mut sink, &*task)?;
