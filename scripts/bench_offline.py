@@ -215,6 +215,16 @@ def table(a):
     n = len(rows)
     md.append("| average | | " + " | ".join(
         f"{np.mean(per_algo[al]):.1f}" if len(per_algo[al]) == n else "–" for al in algos) + " |")
+    # The speed ratio: LV-Rep's mean wall time over the fastest peer's, per dataset.
+    ratios = []
+    for ds in sorted(rows):
+        wall = {al: np.mean([r["wall_seconds"] for r in runs]) for al, runs in rows[ds].items()}
+        peers_wall = [w for al, w in wall.items() if al != "lvrep"]
+        if "lvrep" in wall and peers_wall:
+            ratios.append(f"{ds} {wall['lvrep'] / min(peers_wall):.1f}×")
+    if ratios:
+        md += ["", "Wall time of LV-Rep over the fastest peer's (above 1: LV-Rep is slower): "
+               + ", ".join(ratios) + "."]
     md += ["", "Learning curves (normalised score of the evaluations during training, mean over seeds):", ""]
     curves = a.results / "curves"
     curves.mkdir(parents=True, exist_ok=True)
