@@ -83,53 +83,31 @@ pub fn write<E: From<Error>>(
     let file = tmp.reopen().map_err(|e| Error::io(tmp.path(), e))?;
     // The Arrow writer sets up the file (schema, metadata with the encoded
     // Arrow schema); the row groups are then encoded column by column in
-    // parallel, which is where writing spends its time: a window of as many
-    // row groups as threads at once, since a row group's columns alone are
-    // few and unequal (two of them carry most of the bytes).
+    // parallel, which is where writing spends its time.
     let (mut writer, factory) = ArrowWriter::try_new(file, schema.clone(), Some(props))
         .and_then(|w| w.into_serialized_writer())
         .map_err(pq)?;
-    let window = rayon::current_num_threads().max(1);
-    let mut batches = batches.into_iter();
-    let mut index = 0;
-    loop {
-        let group = batches
-            .by_ref()
-            .take(window)
-            .collect::<Result<Vec<RecordBatch>, E>>()?;
-        if group.is_empty() {
-            break;
+    for (index, batch) in batches.into_iter().enumerate() {
+        let batch = batch?;
+        let mut leaves = Vec::new();
+        for (field, array) in schema.fields().iter().zip(batch.columns()) {
+            leaves.extend(compute_leaves(field, array).map_err(pq)?);
         }
-        // Every column of every row group in the window, and how many
-        // columns each row group has.
-        let (mut jobs, mut widths) = (Vec::new(), Vec::with_capacity(group.len()));
-        for batch in &group {
-            let mut leaves = Vec::new();
-            for (field, array) in schema.fields().iter().zip(batch.columns()) {
-                leaves.extend(compute_leaves(field, array).map_err(pq)?);
-            }
-            let columns = factory.create_column_writers(index).map_err(pq)?;
-            index += 1;
-            widths.push(columns.len());
-            jobs.extend(columns.into_iter().zip(leaves));
-        }
-        let chunks = jobs
+        let columns = factory.create_column_writers(index).map_err(pq)?;
+        let chunks = columns
             .into_par_iter()
+            .zip(leaves.into_par_iter())
             .map(|(mut column, leaf)| {
                 column.write(&leaf)?;
                 column.close()
             })
             .collect::<Result<Vec<_>, _>>()
             .map_err(pq)?;
-        // Each row group's columns, in order, one row group after another.
-        let mut chunks = chunks.into_iter();
-        for width in widths {
-            let mut row_group = writer.next_row_group().map_err(pq)?;
-            for chunk in chunks.by_ref().take(width) {
-                chunk.append_to_row_group(&mut row_group).map_err(pq)?;
-            }
-            row_group.close().map_err(pq)?;
+        let mut row_group = writer.next_row_group().map_err(pq)?;
+        for chunk in chunks {
+            chunk.append_to_row_group(&mut row_group).map_err(pq)?;
         }
+        row_group.close().map_err(pq)?;
     }
     let file = writer.into_inner().map_err(pq)?;
     file.sync_all().map_err(|e| Error::io(tmp.path(), e))?;
