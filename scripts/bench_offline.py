@@ -197,31 +197,28 @@ def table(a):
     md += ["", "| dataset | behaviour | " + " | ".join(algos) + " |",
            "|---|---|" + "---|" * len(algos)]
     per_algo = {al: [] for al in algos}
+    ratios = []  # LV-Rep's mean wall time over the fastest peer's, per dataset
     for ds in sorted(rows):
-        cells = []
+        cells, wall = [], {}
         for al in algos:
             runs = rows[ds].get(al, [])
             if not runs:
                 cells.append("–")
                 continue
             s = [r["final"]["score"] for r in runs]
-            w = np.mean([r["wall_seconds"] for r in runs])
+            w = wall[al] = np.mean([r["wall_seconds"] for r in runs])
             per_algo[al].append(np.mean(s))
             cells.append(f"{np.mean(s):.1f} ± {np.std(s):.1f} [{len(s)}], {w:.0f} s")
         manifest = ROOT / "datasets" / f"{ds}.manifest.json"
         behaviour = (f"{json.loads(manifest.read_text())['normalized_score']:.1f}"
                      if manifest.exists() else "–")
         md.append(f"| {ds} | {behaviour} | " + " | ".join(cells) + " |")
-    n = len(rows)
-    md.append("| average | | " + " | ".join(
-        f"{np.mean(per_algo[al]):.1f}" if len(per_algo[al]) == n else "–" for al in algos) + " |")
-    # The speed ratio: LV-Rep's mean wall time over the fastest peer's, per dataset.
-    ratios = []
-    for ds in sorted(rows):
-        wall = {al: np.mean([r["wall_seconds"] for r in runs]) for al, runs in rows[ds].items()}
         peers_wall = [w for al, w in wall.items() if al != "lvrep"]
         if "lvrep" in wall and peers_wall:
             ratios.append(f"{ds} {wall['lvrep'] / min(peers_wall):.1f}×")
+    n = len(rows)
+    md.append("| average | | " + " | ".join(
+        f"{np.mean(per_algo[al]):.1f}" if len(per_algo[al]) == n else "–" for al in algos) + " |")
     if ratios:
         md += ["", "Wall time of LV-Rep over the fastest peer's (above 1: LV-Rep is slower): "
                + ", ".join(ratios) + "."]

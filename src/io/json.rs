@@ -87,6 +87,18 @@ impl<'de> Visitor<'de> for ValueVisitor {
     }
 }
 
+/// A JSON number as [`Cursor`] scans it.
+struct NumberToken<'a> {
+    text: &'a [u8],
+    /// No fraction and no exponent.
+    integer: bool,
+    negative: bool,
+    /// The significant digits as an integer (leading zeros skipped), when
+    /// there are at most 19; the value is ± digits × 10^e10.
+    digits: Option<u64>,
+    e10: i64,
+}
+
 /// A cursor over one JSON document for a fast path: it accepts only what
 /// JSON accepts (RFC 8259 numbers, `true`/`false`, keys without escapes)
 /// and answers `None` for anything else, including what it does not handle
@@ -144,64 +156,13 @@ impl<'a> Cursor<'a> {
     }
 
     /// The token of a JSON number (`-?(0|[1-9]d*)(.d+)?([eE][+-]?d+)?`),
-    /// and whether it is an integer (no fraction, no exponent).
-    fn number_token(&mut self) -> Option<(&'a [u8], bool)> {
-        self.ws();
-        let d = self.data;
-        let start = self.pos;
-        let mut i = start;
-        let digits = |i: &mut usize| {
-            let s = *i;
-            while d.get(*i).is_some_and(u8::is_ascii_digit) {
-                *i += 1;
-            }
-            *i > s
-        };
-        if d.get(i) == Some(&b'-') {
-            i += 1;
-        }
-        match d.get(i) {
-            Some(b'0') => i += 1,
-            Some(b'1'..=b'9') => {
-                digits(&mut i);
-            }
-            _ => return None,
-        }
-        let mut integer = true;
-        if d.get(i) == Some(&b'.') {
-            i += 1;
-            integer = false;
-            if !digits(&mut i) {
-                return None;
-            }
-        }
-        if let Some(b'e' | b'E') = d.get(i) {
-            i += 1;
-            integer = false;
-            if let Some(b'+' | b'-') = d.get(i) {
-                i += 1;
-            }
-            if !digits(&mut i) {
-                return None;
-            }
-        }
-        self.pos = i;
-        Some((&d[start..i], integer))
-    }
-
-    /// A number as the nearest f64; `None` beyond the f64 range.
-    ///
-    /// One pass over the token gathers its significant digits and decimal
-    /// exponent; when the digits fit 2^53 and the exponent is within ±22,
-    /// both are exact f64s and one multiplication or division rounds
-    /// correctly (Clinger's fast path, which covers the numbers loggers
-    /// write at float32 precision). Anything else goes to `fast-float2`.
-    pub fn number(&mut self) -> Option<f64> {
-        /// The powers of ten an f64 holds exactly.
-        const POW10: [f64; 23] = [
-            1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
-            1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
-        ];
+    /// scanned once: its text, whether it is an integer (no fraction, no
+    /// exponent), and its value as significant digits × 10^e10 when the
+    /// digits fit 19 places.
+    // Inlined into `number`, its hot caller (callgrind on the ingest bench:
+    // 4.39 G instructions without, 4.24 G with).
+    #[inline(always)]
+    fn number_token(&mut self) -> Option<NumberToken<'a>> {
         self.ws();
         let d = self.data;
         let start = self.pos;
@@ -234,8 +195,10 @@ impl<'a> Cursor<'a> {
             }
             _ => return None,
         }
+        let mut integer = true;
         if d.get(i) == Some(&b'.') {
             i += 1;
+            integer = false;
             let first = i;
             while let Some(&c) = d.get(i).filter(|c| c.is_ascii_digit()) {
                 digit(c);
@@ -248,6 +211,7 @@ impl<'a> Cursor<'a> {
         }
         if let Some(b'e' | b'E') = d.get(i) {
             i += 1;
+            integer = false;
             let sign = match d.get(i) {
                 Some(b'-') => {
                     i += 1;
@@ -271,26 +235,51 @@ impl<'a> Cursor<'a> {
             e10 += sign * e;
         }
         self.pos = i;
-        if fits && m <= 1 << 53 && (-22..=22).contains(&e10) {
+        Some(NumberToken {
+            text: &d[start..i],
+            integer,
+            negative,
+            digits: fits.then_some(m),
+            e10,
+        })
+    }
+
+    /// A number as the nearest f64; `None` beyond the f64 range.
+    ///
+    /// When the token's significant digits fit 2^53 and its exponent is
+    /// within ±22, both are exact f64s and one multiplication or division
+    /// rounds correctly (Clinger's fast path, which covers the numbers
+    /// loggers write at float32 precision). Anything else goes to
+    /// `fast-float2`.
+    pub fn number(&mut self) -> Option<f64> {
+        /// The powers of ten an f64 holds exactly.
+        const POW10: [f64; 23] = [
+            1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
+            1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+        ];
+        let t = self.number_token()?;
+        if let Some(m) = t.digits.filter(|&m| m <= 1 << 53)
+            && (-22..=22).contains(&t.e10)
+        {
             let x = m as f64;
-            let x = if e10 >= 0 {
-                x * POW10[e10 as usize]
+            let x = if t.e10 >= 0 {
+                x * POW10[t.e10 as usize]
             } else {
-                x / POW10[(-e10) as usize]
+                x / POW10[(-t.e10) as usize]
             };
-            return Some(if negative { -x } else { x });
+            return Some(if t.negative { -x } else { x });
         }
-        let x: f64 = fast_float2::parse(&d[start..i]).ok()?;
+        let x: f64 = fast_float2::parse(t.text).ok()?;
         x.is_finite().then_some(x)
     }
 
     /// A non-negative integer written without fraction or exponent.
     pub fn uint(&mut self) -> Option<u64> {
-        let (t, integer) = self.number_token()?;
-        if !integer {
+        let t = self.number_token()?;
+        if !t.integer {
             return None;
         }
-        std::str::from_utf8(t).ok()?.parse().ok()
+        std::str::from_utf8(t.text).ok()?.parse().ok()
     }
 
     pub fn boolean(&mut self) -> Option<bool> {

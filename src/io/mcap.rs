@@ -340,15 +340,15 @@ pub fn read_topics_with<T: Send, E: From<Error> + Send>(
         .as_ref()
         .and_then(|s| ChunkPlan::new(&bytes, path, s, topics))
         .transpose()?;
-    let scanned = match (&summary, plan) {
-        (Some(summary), Some(plan)) => {
-            read_chunks(&bytes, path, summary, &plan, map, &mut sink, &*task)?;
+    let scanned = match plan {
+        Some(plan) => {
+            read_chunks(&bytes, path, &plan, map, &mut sink, &*task)?;
             Scan {
                 counts: plan.counts,
                 seen_topics: plan.seen_topics,
             }
         }
-        _ => read_linear(&bytes, path, topics, map, &mut sink, &*task)?,
+        None => read_linear(&bytes, path, topics, map, &mut sink, &*task)?,
     };
     task.finish();
     let Scan {
@@ -394,6 +394,7 @@ pub fn read_topics_with<T: Send, E: From<Error> + Send>(
 /// each chunk's count per channel without decompressing it, so every
 /// chunk knows the index within its topic of its first message.
 struct ChunkPlan<'s> {
+    summary: &'s mcap::Summary,
     /// The chunks in file order, each with the index within its topic of
     /// its first message of each requested topic.
     chunks: Vec<(&'s mcap::records::ChunkIndex, Vec<u64>)>,
@@ -420,6 +421,12 @@ impl<'s> ChunkPlan<'s> {
         }
         let mut chunks: Vec<&mcap::records::ChunkIndex> = summary.chunk_indexes.iter().collect();
         chunks.sort_by_key(|c| c.chunk_start_offset);
+        // The requested topic of each channel that has one.
+        let topic_of: HashMap<u16, usize> = summary
+            .channels
+            .iter()
+            .filter_map(|(&id, ch)| Some((id, topics.iter().position(|t| *t == ch.topic)?)))
+            .collect();
         let mut next = vec![0u64; topics.len()];
         let mut per_channel: HashMap<u16, u64> = HashMap::new();
         let mut planned = Vec::with_capacity(chunks.len());
@@ -429,7 +436,7 @@ impl<'s> ChunkPlan<'s> {
             for (ch, entries) in &indexes {
                 let n = entries.len() as u64;
                 *per_channel.entry(ch.id).or_default() += n;
-                if let Some(t) = topics.iter().position(|t| *t == ch.topic) {
+                if let Some(&t) = topic_of.get(&ch.id) {
                     next[t] += n;
                 }
             }
@@ -445,7 +452,7 @@ impl<'s> ChunkPlan<'s> {
                 continue;
             }
             seen_topics.push(ch.topic.clone());
-            if let Some(t) = topics.iter().position(|t| *t == ch.topic) {
+            if let Some(&t) = topic_of.get(&id) {
                 match Decoder::for_channel(ch) {
                     Ok(dec) => channels.insert(id, (t, Arc::new(dec))),
                     Err(e) => {
@@ -458,6 +465,7 @@ impl<'s> ChunkPlan<'s> {
             }
         }
         Some(Ok(ChunkPlan {
+            summary,
             chunks: planned,
             channels,
             counts: next,
@@ -472,7 +480,6 @@ impl<'s> ChunkPlan<'s> {
 fn read_chunks<T: Send, E: From<Error> + Send>(
     bytes: &[u8],
     path: &Path,
-    summary: &mcap::Summary,
     plan: &ChunkPlan<'_>,
     map: &(dyn Fn(Raw<'_>) -> Result<T, E> + Sync),
     sink: &mut impl FnMut(T) -> Result<(), E>,
@@ -484,7 +491,7 @@ fn read_chunks<T: Send, E: From<Error> + Send>(
         let bad = |e: mcap::McapError| Error::invalid(path, format!("chunk at byte {at}: {e}"));
         let mut next = first.clone();
         let (mut out, mut read) = (Vec::new(), 0u64);
-        for msg in summary.stream_chunk(bytes, index).map_err(bad)? {
+        for msg in plan.summary.stream_chunk(bytes, index).map_err(bad)? {
             let msg = msg.map_err(bad)?;
             read += 1;
             if let Some((t, decoder)) = plan.channels.get(&msg.channel.id) {
@@ -510,13 +517,15 @@ fn read_chunks<T: Send, E: From<Error> + Send>(
         }
         Ok((out, read))
     };
-    let window = 4 * rayon::current_num_threads().max(1);
-    let all: Vec<usize> = (0..plan.chunks.len()).collect();
-    for group in all.chunks(window) {
+    let (n, window) = (plan.chunks.len(), 4 * rayon::current_num_threads().max(1));
+    for start in (0..n).step_by(window) {
         if interrupted() {
             return Err(Error::Decode("interrupted".into()).into());
         }
-        let decoded: Vec<Result<(Vec<T>, u64), E>> = group.par_iter().map(|&c| chunk(c)).collect();
+        let decoded: Vec<Result<(Vec<T>, u64), E>> = (start..(start + window).min(n))
+            .into_par_iter()
+            .map(chunk)
+            .collect();
         for d in decoded {
             let (out, read) = d?;
             task.inc(read);
