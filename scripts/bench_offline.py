@@ -21,7 +21,9 @@ Peer settings: d3rlpy 2.8.1's algorithms with the hyperparameters of its
 D4RL reproduction scripts (written out below, in PEERS); every network on
 `--threads` torch threads. lvrep: the pipeline of pipelines/quickstart.toml's
 shape at the paper's sizes (BENCH_PIPELINE below), every stage run afresh
-(a temporary cache) so its wall time counts them all.
+(a temporary cache) so its wall time counts them all. `lvrep-bc`: lvrep's
+behaviour-cloning baseline at the same budget (BC_PIPELINE), a reference for
+what the data's own actions score (not a peer in the speed ratio).
 """
 
 import argparse
@@ -149,13 +151,33 @@ eval_every = {eval_every}
 eval_episodes = {episodes}
 """
 
+# lvrep's behaviour-cloning baseline (`train --algo bc`) at the same budget:
+# the reference for what the data's own actions are worth.
+BC_PIPELINE = """
+[pipeline]
+name = "bench-bc-{dataset}-{seed}"
+seed = {seed}
+[stages.dataset]
+kind = "ingest"
+inputs = ["{parquet}"]
+[stages.policy]
+kind = "train"
+data = {{ stage = "dataset" }}
+[stages.policy.train]
+algo = "bc"
+steps = {steps}
+eval_every = {eval_every}
+eval_episodes = {episodes}
+"""
+LVREP_PIPELINES = {"lvrep": BENCH_PIPELINE, "lvrep-bc": BC_PIPELINE}
 
-def run_lvrep(dataset, seed, a):
+
+def run_lvrep(algo, dataset, seed, a):
     exe = os.environ.get("LVREP", str(ROOT / "target/release/lvrep"))
     parquet = ROOT / "datasets" / f"{dataset}.parquet"
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / "bench.toml"
-        p.write_text(BENCH_PIPELINE.format(dataset=dataset, seed=seed, parquet=parquet,
+        p.write_text(LVREP_PIPELINES[algo].format(dataset=dataset, seed=seed, parquet=parquet,
                                            steps=a.steps, eval_every=a.eval_every,
                                            episodes=a.episodes))
         start = time.perf_counter()
@@ -213,7 +235,7 @@ def table(a):
         behaviour = (f"{json.loads(manifest.read_text())['normalized_score']:.1f}"
                      if manifest.exists() else "–")
         md.append(f"| {ds} | {behaviour} | " + " | ".join(cells) + " |")
-        peers_wall = [w for al, w in wall.items() if al != "lvrep"]
+        peers_wall = [w for al, w in wall.items() if al not in LVREP_PIPELINES]
         if "lvrep" in wall and peers_wall:
             ratios.append(f"{ds} {wall['lvrep'] / min(peers_wall):.1f}×")
     n = len(rows)
@@ -272,8 +294,8 @@ def main():
                     if f.exists() and json.loads(f.read_text())["settings"] == settings:
                         continue
                     print(f"{algo} on {ds}, seed {seed} ...", flush=True)
-                    if algo == "lvrep":
-                        env_id, curve, wall = run_lvrep(ds, seed, a)
+                    if algo in LVREP_PIPELINES:
+                        env_id, curve, wall = run_lvrep(algo, ds, seed, a)
                     else:
                         env_id, curve, wall = run_peer(algo, ds, seed, a)
                     f.parent.mkdir(parents=True, exist_ok=True)
