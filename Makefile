@@ -5,7 +5,7 @@ CARGO ?= cargo
 VENV := .venv
 export LVREP_PYTHON := $(abspath $(VENV))/bin/python
 
-.PHONY: demo test setup setup-system setup-python build lint datasets bench-ingest bench-env bench-learn clean-cache
+.PHONY: demo test test-gpu setup setup-system setup-python build lint datasets bench-ingest bench-env bench-learn clean-cache
 
 # Debian packages, then MuJoCo 3.17.0 and Gymnasium's model XML from PyPI
 # wheels into .deps/ (the build links and embeds them, so before any cargo).
@@ -36,6 +36,11 @@ lint: setup-system
 test: setup lint
 	$(CARGO) test --locked
 	$(CARGO) run --locked --quiet -- --no-progress regress
+
+## The network tests on the `gpu` feature (burn's wgpu backend); on a machine without a GPU,
+## on Mesa's lavapipe (installed if missing). Not part of `make test`: it rebuilds burn (target/gpu).
+test-gpu: setup
+	bash scripts/test-gpu.sh
 
 ## Regenerate the dataset suite (datasets/suite.toml) and check every file against its manifest's SHA-256.
 ## `scripts/datasets.py --write` rewrites them; `--size large` makes the large versions into datasets/large/.

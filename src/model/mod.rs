@@ -125,19 +125,28 @@ impl Error {
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
-/// The device inference runs on: the `flex` CPU backend; with the
-/// `gpu-cuda` feature CUDA device 0, with `gpu` the default Vulkan device
-/// (`CUBECL_WGPU_DEFAULT_DEVICE` picks another).
+/// The device inference runs on: the `flex` CPU backend; with a GPU
+/// feature (Cargo.toml) the first of CUDA device 0 (`gpu-cuda`), the
+/// default Vulkan device through burn's SPIR-V compiler (`gpu-vulkan`), or
+/// the default wgpu adapter with WGSL shaders (`gpu`). For the wgpu ones
+/// `CUBECL_WGPU_DEFAULT_DEVICE` picks another adapter.
 pub fn inference_device() -> Device {
     #[cfg(feature = "gpu-cuda")]
     {
         Device::cuda(0usize)
     }
-    #[cfg(all(feature = "gpu", not(feature = "gpu-cuda")))]
+    #[cfg(all(feature = "gpu-vulkan", not(feature = "gpu-cuda")))]
     {
         Device::vulkan(burn::tensor::DeviceKind::DefaultDevice)
     }
-    #[cfg(not(any(feature = "gpu", feature = "gpu-cuda")))]
+    #[cfg(all(
+        feature = "gpu",
+        not(any(feature = "gpu-vulkan", feature = "gpu-cuda"))
+    ))]
+    {
+        Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)
+    }
+    #[cfg(not(any(feature = "gpu", feature = "gpu-vulkan", feature = "gpu-cuda")))]
     {
         Device::flex()
     }
