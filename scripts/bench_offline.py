@@ -20,9 +20,9 @@ algorithm, the average row, the wall time per run, and learning curves
 Peer settings: d3rlpy 2.8.1's algorithms with the hyperparameters of its
 D4RL reproduction scripts (written out below, in PEERS); every network on
 `--threads` torch threads. lvrep: the pipeline of pipelines/quickstart.toml's
-shape at the paper's sizes (BENCH_PIPELINE below), every stage run afresh
+shape at the paper's sizes (LVREP_PIPELINES below), every stage run afresh
 (a temporary cache) so its wall time counts them all. `lvrep-bc`: lvrep's
-behaviour-cloning baseline at the same budget (BC_PIPELINE), a reference for
+behaviour-cloning baseline at the same budget (LVREP_PIPELINES), a reference for
 what the data's own actions score (not a peer in the speed ratio).
 """
 
@@ -127,14 +127,23 @@ def run_peer(algo, dataset, seed, a):
     return env_id, curve, time.perf_counter() - start
 
 
-BENCH_PIPELINE = """
+PIPELINE_HEAD = """
 [pipeline]
-name = "bench-{dataset}-{seed}"
+name = "bench-{algo}-{dataset}-{seed}"
 seed = {seed}
 [stages.dataset]
 kind = "ingest"
 inputs = ["{parquet}"]
-[stages.model]
+"""
+TRAIN_BUDGET = """steps = {steps}
+eval_every = {eval_every}
+eval_episodes = {episodes}
+"""
+# lvrep's pipelines as format strings: LV-Rep (fit, penalty, train), and
+# lvrep's behaviour-cloning baseline (`train --algo bc`) at the same budget,
+# the reference for what the data's own actions are worth.
+LVREP_PIPELINES = {
+    "lvrep": PIPELINE_HEAD + """[stages.model]
 kind = "fit"
 data = {{ stage = "dataset" }}
 [stages.penalty]
@@ -146,30 +155,14 @@ kind = "train"
 data = {{ stage = "dataset" }}
 penalty = {{ stage = "penalty" }}
 [stages.policy.train]
-steps = {steps}
-eval_every = {eval_every}
-eval_episodes = {episodes}
-"""
-
-# lvrep's behaviour-cloning baseline (`train --algo bc`) at the same budget:
-# the reference for what the data's own actions are worth.
-BC_PIPELINE = """
-[pipeline]
-name = "bench-bc-{dataset}-{seed}"
-seed = {seed}
-[stages.dataset]
-kind = "ingest"
-inputs = ["{parquet}"]
-[stages.policy]
+""" + TRAIN_BUDGET,
+    "lvrep-bc": PIPELINE_HEAD + """[stages.policy]
 kind = "train"
 data = {{ stage = "dataset" }}
 [stages.policy.train]
 algo = "bc"
-steps = {steps}
-eval_every = {eval_every}
-eval_episodes = {episodes}
-"""
-LVREP_PIPELINES = {"lvrep": BENCH_PIPELINE, "lvrep-bc": BC_PIPELINE}
+""" + TRAIN_BUDGET,
+}
 
 
 def run_lvrep(algo, dataset, seed, a):
@@ -177,9 +170,9 @@ def run_lvrep(algo, dataset, seed, a):
     parquet = ROOT / "datasets" / f"{dataset}.parquet"
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / "bench.toml"
-        p.write_text(LVREP_PIPELINES[algo].format(dataset=dataset, seed=seed, parquet=parquet,
-                                           steps=a.steps, eval_every=a.eval_every,
-                                           episodes=a.episodes))
+        p.write_text(LVREP_PIPELINES[algo].format(
+            algo=algo, dataset=dataset, seed=seed, parquet=parquet, steps=a.steps,
+            eval_every=a.eval_every, episodes=a.episodes))
         start = time.perf_counter()
         # A fresh cache, so the wall time always counts fit and penalty.
         out = subprocess.run([exe, "--json", "--no-progress", "--cache-dir",
