@@ -13,7 +13,8 @@ finished run's online.json is copied to
 reports/benchmarks/online-runs/<algo>-<env>-seed<seed>.json (committed), from
 which reports/benchmarks/online.md is written: the mean return of the
 evaluations at the budget (mean ± std over seeds), the paper's number for
-the same algorithm and task, the wall time, and the learning curves
+the same algorithm and task, the wall time, the hand-written reports/benchmarks/online-notes.md, and the
+learning curves
 (reports/benchmarks/curves/online-<env>.svg, lvrep's own plot would need a
 run: these are drawn with matplotlib when it is installed, else left out).
 Both algorithms use `lvrep online`'s defaults (the paper's sizes) unless
@@ -134,6 +135,10 @@ def table(a):
             md.append(f"\n![{env}](curves/online-{env}.svg)")
     except ImportError:
         pass
+    # What was measured and what it means, written by hand beside the runs.
+    notes = a.results / "online-notes.md"
+    if notes.exists():
+        md += ["", notes.read_text().rstrip()]
     out = a.results / "online.md"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(md) + "\n")
