@@ -13,8 +13,8 @@ finished run's online.json is copied to
 reports/benchmarks/online-runs/<algo>-<env>-seed<seed>.json (committed), from
 which reports/benchmarks/online.md is written: the mean return of the
 evaluations at the budget (mean ± std over seeds), the paper's number for
-the same algorithm and task, the wall time, the hand-written reports/benchmarks/online-notes.md, and the
-learning curves
+the same algorithm and task, the wall time, the hand-written notes
+(reports/benchmarks/online-notes.md), and the learning curves
 (reports/benchmarks/curves/online-<env>.svg, lvrep's own plot would need a
 run: these are drawn with matplotlib when it is installed, else left out).
 Both algorithms use `lvrep online`'s defaults (the paper's sizes) unless
