@@ -20,10 +20,15 @@ not one stored penalty.
 
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 from safetensors.numpy import load_file
+
+# The policy format's forward pass, the numpy one the tests check lvrep's against.
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests/python"))
+from make_policy import forward as policy_forward  # noqa: E402
 
 
 def main():
@@ -57,14 +62,8 @@ def main():
     }
     if len(sys.argv) == 4:
         pdir = sys.argv[3]
-        actor = load_file(f"{pdir}/actor.safetensors")
-        pc = json.load(open(f"{pdir}/config.json"))
-        x = (obs - pc["obs_mean"]) / np.array(pc["obs_std"])
-        for i in range(len(pc["hidden"])):
-            x = np.maximum(x @ actor[f"trunk.{i}.weight"].T + actor[f"trunk.{i}.bias"], 0)
-        unit = np.tanh(x @ actor["mean.weight"].T + actor["mean.bias"])
-        lo, hi = np.array(pc["action_low"]), np.array(pc["action_high"])
-        actions["policy"] = (lo + (unit + 1) * (hi - lo) / 2).astype(np.float32)
+        actions["policy"] = policy_forward(json.load(open(f"{pdir}/config.json")),
+                                           load_file(f"{pdir}/actor.safetensors"), obs)
     latents = {k: prior(obs, a) for k, a in actions.items()}
 
     mu, log_std = latents["logged"]
