@@ -153,10 +153,18 @@ pub fn build(
         if crate::progress::interrupted() {
             return Err(Error::Interrupted);
         }
+        let start = std::time::Instant::now();
         let got = read_one(path, spec, progress)?;
+        let read = start.elapsed();
         // The source's hash is read from the file while its rows are sorted.
         let (t, sha256) = rayon::join(|| got.transitions.normalise(), || sha256_file(path));
         let sha256 = sha256?;
+        tracing::debug!(
+            "{}: read in {:.3} s, sorted and hashed in {:.3} s",
+            path.display(),
+            read.as_secs_f64(),
+            (start.elapsed() - read).as_secs_f64()
+        );
         if t.is_empty() {
             return Err(Error::input(
                 path,
@@ -241,7 +249,13 @@ pub fn ingest(spec: &IngestSpec, out: &Path, progress: &dyn Progress) -> Result<
     if crate::progress::interrupted() {
         return Err(Error::Interrupted);
     }
-    super::parquet::write(out, &meta, &t)?;
+    let start = std::time::Instant::now();
+    super::parquet::write(out, &meta, t)?;
+    tracing::debug!(
+        "{}: written in {:.3} s",
+        out.display(),
+        start.elapsed().as_secs_f64()
+    );
     report.out = out.display().to_string();
     Ok(report)
 }

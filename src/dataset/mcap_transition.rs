@@ -9,26 +9,12 @@ use std::path::Path;
 
 use super::{DropCounts, Error, Ingested, ReadOptions, Result, Row, Transitions, check_finite};
 use crate::io::json::Cursor;
-use crate::io::mcap::{Raw, read_topics_with};
+use crate::io::mcap::{Raw, read_topics_fold};
 use crate::progress::Progress;
 use rayon::slice::ParallelSliceMut;
 
 /// The topic `lvrep collect` writes and `ingest` reads by default.
 pub const DEFAULT_TOPIC: &str = "/lvrep/transition";
-
-/// One message's fields, extracted in parallel with the decoding.
-struct Parsed {
-    index: u64,
-    log_time: u64,
-    episode: u32,
-    step: u32,
-    obs: Vec<f32>,
-    action: Vec<f32>,
-    next_obs: Vec<f32>,
-    reward: f32,
-    terminated: bool,
-    truncated: bool,
-}
 
 /// The JSON form: read by the strict lexer [`parse_json_fast`] or, when it
 /// declines, deserialised by serde_json; anything both reject goes through
@@ -36,7 +22,7 @@ struct Parsed {
 /// and names the field.
 ///
 /// [`Value`]: crate::io::Value
-#[derive(serde::Deserialize, Debug, PartialEq)]
+#[derive(serde::Deserialize, Debug, PartialEq, Default)]
 struct JsonTransition {
     episode: u32,
     step: u32,
@@ -49,30 +35,57 @@ struct JsonTransition {
 }
 
 /// The strict fast path ([`Cursor`]): exactly the eight fields, once
-/// each, in any order; `None` for anything else (the serde path then
-/// decides).
-fn parse_json_fast(data: &[u8]) -> Option<JsonTransition> {
+/// each, in any order, read into `out` (its arrays reused); `None` for
+/// anything else (the serde path then decides), leaving `out` partly
+/// written.
+fn parse_json_fast(data: &[u8], out: &mut JsonTransition) -> Option<()> {
     let mut c = Cursor::new(data);
     if !c.eat(b'{') {
         return None;
     }
-    let (mut episode, mut step, mut reward, mut terminated, mut truncated) =
-        (None, None, None, None, None);
-    let (mut obs, mut action, mut next_obs) = (None, None, None);
-    let floats = |c: &mut Cursor<'_>| {
-        let mut v = Vec::with_capacity(32);
-        c.floats_f32(&mut v).map(|()| v)
+    let mut seen = 0u8;
+    let mut once = |bit: u8| {
+        let fresh = seen & bit == 0;
+        seen |= bit;
+        fresh.then_some(())
     };
     loop {
         match c.key()? {
-            "episode" if episode.is_none() => episode = Some(u32::try_from(c.uint()?).ok()?),
-            "step" if step.is_none() => step = Some(u32::try_from(c.uint()?).ok()?),
-            "reward" if reward.is_none() => reward = Some(c.number()?),
-            "terminated" if terminated.is_none() => terminated = Some(c.boolean()?),
-            "truncated" if truncated.is_none() => truncated = Some(c.boolean()?),
-            "obs" if obs.is_none() => obs = Some(floats(&mut c)?),
-            "action" if action.is_none() => action = Some(floats(&mut c)?),
-            "next_obs" if next_obs.is_none() => next_obs = Some(floats(&mut c)?),
+            b"episode" => {
+                once(1)?;
+                out.episode = u32::try_from(c.uint()?).ok()?;
+            }
+            b"step" => {
+                once(2)?;
+                out.step = u32::try_from(c.uint()?).ok()?;
+            }
+            b"reward" => {
+                once(4)?;
+                out.reward = c.number()?;
+            }
+            b"terminated" => {
+                once(8)?;
+                out.terminated = c.boolean()?;
+            }
+            b"truncated" => {
+                once(16)?;
+                out.truncated = c.boolean()?;
+            }
+            b"obs" => {
+                once(32)?;
+                out.obs.clear();
+                c.floats_f32(&mut out.obs)?;
+            }
+            b"action" => {
+                once(64)?;
+                out.action.clear();
+                c.floats_f32(&mut out.action)?;
+            }
+            b"next_obs" => {
+                once(128)?;
+                out.next_obs.clear();
+                c.floats_f32(&mut out.next_obs)?;
+            }
             _ => return None,
         }
         if c.eat(b'}') {
@@ -82,50 +95,36 @@ fn parse_json_fast(data: &[u8]) -> Option<JsonTransition> {
             return None;
         }
     }
-    c.at_end().then_some(())?;
-    Some(JsonTransition {
-        episode: episode?,
-        step: step?,
-        obs: obs?,
-        action: action?,
-        reward: reward?,
-        next_obs: next_obs?,
-        terminated: terminated?,
-        truncated: truncated?,
-    })
+    (c.at_end() && seen == u8::MAX).then_some(())
 }
 
-fn parse(path: &Path, topic: &str, raw: Raw<'_>) -> Result<Parsed> {
-    if raw.is_json()
-        && let Some(j) = parse_json_fast(raw.data)
-            .or_else(|| serde_json::from_slice::<JsonTransition>(raw.data).ok())
-    {
-        return Ok(Parsed {
-            index: raw.index,
-            log_time: raw.log_time,
-            episode: j.episode,
-            step: j.step,
-            obs: j.obs,
-            action: j.action,
-            next_obs: j.next_obs,
-            reward: j.reward as f32,
-            terminated: j.terminated,
-            truncated: j.truncated,
-        });
+/// Reads one message into `out`: JSON by the fast path or serde_json,
+/// anything else (and JSON both reject) through the general [`Value`] path.
+///
+/// [`Value`]: crate::io::Value
+fn parse(path: &Path, topic: &str, raw: &Raw<'_>, out: &mut JsonTransition) -> Result<()> {
+    if raw.is_json() {
+        if parse_json_fast(raw.data, out).is_some() {
+            return Ok(());
+        }
+        if let Ok(j) = serde_json::from_slice::<JsonTransition>(raw.data) {
+            *out = j;
+            return Ok(());
+        }
     }
     let value = raw
         .decode()
         .map_err(|e| Error::input(path, format!("topic {topic}, message {}: {e}", raw.index)))?;
-    parse_value(path, topic, raw.index, raw.log_time, &value)
+    *out = parse_value(path, topic, raw.index, &value)?;
+    Ok(())
 }
 
 fn parse_value(
     path: &Path,
     topic: &str,
     index: u64,
-    log_time: u64,
     v: &crate::io::Value,
-) -> Result<Parsed> {
+) -> Result<JsonTransition> {
     let at = |what: String| Error::input(path, format!("topic {topic}, message {index}: {what}"));
     let field = |name: &str| {
         v.get_path(name)
@@ -157,18 +156,82 @@ fn parse_value(
     let reward = reward
         .as_f64()
         .ok_or_else(|| at(format!("`reward` must be a number, found {reward}")))?;
-    Ok(Parsed {
-        index,
-        log_time,
+    Ok(JsonTransition {
         episode: uint("episode")?,
         step: uint("step")?,
         obs: floats("obs")?,
         action: floats("action")?,
         next_obs: floats("next_obs")?,
-        reward: reward as f32,
+        reward,
         terminated: flag("terminated")?,
         truncated: flag("truncated")?,
     })
+}
+
+/// The transitions of one part of the file (a chunk, or a slice of a
+/// batch), read on one thread.
+#[derive(Default)]
+struct Part {
+    /// Sized by the part's first message.
+    t: Option<Transitions>,
+    /// The message index of the part's first message.
+    first: u64,
+    /// (episode << 32 | step, message index), checked for repeats at the end.
+    keys: Vec<(u64, u64)>,
+    dropped: DropCounts,
+    /// The first error in the part; its later messages are not read. It is
+    /// reported after a dimension mismatch of the part's first message
+    /// with the file's, which comes earlier in the file.
+    error: Option<Error>,
+    /// The message being read, its arrays reused from message to message.
+    scratch: JsonTransition,
+}
+
+impl Part {
+    fn add(&mut self, path: &Path, topic: &str, opts: &ReadOptions, raw: &Raw<'_>) -> Result<()> {
+        let at = |what: String| {
+            Error::input(
+                path,
+                format!("topic {topic}, message {}: {what}", raw.index),
+            )
+        };
+        parse(path, topic, raw, &mut self.scratch)?;
+        let p = &self.scratch;
+        let t = self.t.get_or_insert_with(|| {
+            self.first = raw.index;
+            Transitions::new(p.obs.len(), p.action.len())
+        });
+        for (name, got, want) in [
+            ("obs", p.obs.len(), t.obs_dim),
+            ("action", p.action.len(), t.act_dim),
+            ("next_obs", p.next_obs.len(), t.obs_dim),
+        ] {
+            if got != want {
+                return Err(at(format!(
+                    "`{name}` has {got} values, expected {want} (the dimension of the first message)"
+                )));
+            }
+        }
+        self.keys
+            .push(((u64::from(p.episode) << 32) | u64::from(p.step), raw.index));
+        let row = Row {
+            episode: p.episode,
+            step: p.step,
+            obs: &p.obs,
+            action: &p.action,
+            reward: p.reward as f32,
+            next_obs: &p.next_obs,
+            terminated: p.terminated,
+            truncated: p.truncated,
+            timestamp_ns: i64::try_from(raw.log_time).ok(),
+        };
+        if check_finite(&row, opts, &mut self.dropped, path, || {
+            format!("topic {topic}, message {}", raw.index)
+        })? {
+            t.push(&row);
+        }
+        Ok(())
+    }
 }
 
 /// Reads every transition message of the file.
@@ -176,55 +239,53 @@ pub fn read(path: &Path, opts: &ReadOptions, progress: &dyn Progress) -> Result<
     let topic = opts.topic.as_deref().unwrap_or(DEFAULT_TOPIC);
     let mut t: Option<Transitions> = None;
     let mut dropped = DropCounts::new();
-    // (episode << 32 | step, message index), checked for repeats at the end.
     let mut keys: Vec<(u64, u64)> = Vec::new();
-    let map = |raw: Raw<'_>| parse(path, topic, raw);
+    let fold = |part: &mut Part, raw: Raw<'_>| -> Result<()> {
+        if part.error.is_none()
+            && let Err(e) = part.add(path, topic, opts, &raw)
+        {
+            part.error = Some(e);
+        }
+        Ok(())
+    };
     // The summary's message count, to size the columns once.
     let expected = std::cell::Cell::new(0usize);
     let hint = |n: u64| expected.set(usize::try_from(n).unwrap_or(0));
-    let stats = read_topics_with(
+    let stats = read_topics_fold(
         path,
         &[topic],
         progress,
-        &map,
+        &Part::default,
+        &fold,
         hint,
-        |p: Parsed| -> Result<()> {
-            let at = |what: String| {
-                Error::input(path, format!("topic {topic}, message {}: {what}", p.index))
-            };
-            // The first message fixes the dimensions.
-            let t = t.get_or_insert_with(|| {
-                keys.reserve(expected.get());
-                Transitions::with_capacity(p.obs.len(), p.action.len(), expected.get())
-            });
-            for (name, got, want) in [
-                ("obs", p.obs.len(), t.obs_dim),
-                ("action", p.action.len(), t.act_dim),
-                ("next_obs", p.next_obs.len(), t.obs_dim),
-            ] {
-                if got != want {
-                    return Err(at(format!(
-                        "`{name}` has {got} values, expected {want} (the dimension of the first message)"
-                    )));
+        |part| {
+            if let Some(pt) = &part.t {
+                // The first message of the file fixes the dimensions.
+                let t = t.get_or_insert_with(|| {
+                    keys.reserve(expected.get());
+                    Transitions::with_capacity(pt.obs_dim, pt.act_dim, expected.get())
+                });
+                for (name, got, want) in [
+                    ("obs", pt.obs_dim, t.obs_dim),
+                    ("action", pt.act_dim, t.act_dim),
+                ] {
+                    if got != want {
+                        return Err(Error::input(
+                            path,
+                            format!(
+                                "topic {topic}, message {}: `{name}` has {got} values, expected {want} (the dimension of the first message)",
+                                part.first
+                            ),
+                        ));
+                    }
                 }
+                t.append(pt, 0);
             }
-            keys.push(((u64::from(p.episode) << 32) | u64::from(p.step), p.index));
-            let row = Row {
-                episode: p.episode,
-                step: p.step,
-                obs: &p.obs,
-                action: &p.action,
-                reward: p.reward,
-                next_obs: &p.next_obs,
-                terminated: p.terminated,
-                truncated: p.truncated,
-                timestamp_ns: i64::try_from(p.log_time).ok(),
-            };
-            if check_finite(&row, opts, &mut dropped, path, || {
-                format!("topic {topic}, message {}", p.index)
-            })? {
-                t.push(&row);
+            if let Some(e) = part.error {
+                return Err(e);
             }
+            keys.extend_from_slice(&part.keys);
+            super::schema::merge_drops(&mut dropped, &part.dropped);
             Ok(())
         },
     )?;
@@ -267,6 +328,17 @@ mod tests {
 
     fn serde(s: &str) -> Option<JsonTransition> {
         serde_json::from_slice(s.as_bytes()).ok()
+    }
+
+    /// The fast path into a scratch that held another message before.
+    fn fast(s: &str) -> Option<JsonTransition> {
+        let mut out = JsonTransition {
+            obs: vec![9.0; 3],
+            action: vec![9.0],
+            next_obs: vec![9.0; 40],
+            ..Default::default()
+        };
+        parse_json_fast(s.as_bytes(), &mut out).map(|()| out)
     }
 
     /// A number written as JSON writers do: shortest round-trip f64 (Rust
@@ -313,7 +385,7 @@ mod tests {
                 fields.swap(i, rng.random_range(0..=i));
             }
             let msg = format!(" {{ {} }}\n", fields.join(",\n "));
-            let got = parse_json_fast(msg.as_bytes());
+            let got = fast(&msg);
             // serde_json refuses a number beyond the f32 range in an f32
             // array; the fast path must decline it too.
             let Some(want) = serde(&msg) else {
@@ -342,7 +414,7 @@ mod tests {
     #[test]
     fn the_fast_path_declines_what_it_does_not_handle() {
         let ok = r#"{"episode":1,"step":2,"obs":[1.5],"action":[0],"reward":-0.5,"next_obs":[2],"terminated":false,"truncated":true}"#;
-        assert!(parse_json_fast(ok.as_bytes()).is_some());
+        assert!(fast(ok).is_some());
         for (from, to) in [
             ("\"step\":2", "\"step\":2.0"),
             ("\"step\":2", "\"step\":-2"),
@@ -369,7 +441,97 @@ mod tests {
         ] {
             let bad = ok.replacen(from, to, 1);
             assert_ne!(bad, ok, "{from} not in the message");
-            assert!(parse_json_fast(bad.as_bytes()).is_none(), "{bad}");
+            assert!(fast(&bad).is_none(), "{bad}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod part_tests {
+    use super::*;
+    use crate::io::mcap_write::McapWriter;
+    use crate::progress::NoProgress;
+
+    /// A JSON transition message with `obs_dim` observation values.
+    fn message(i: u32, obs_dim: usize) -> String {
+        let obs = vec!["0.25"; obs_dim].join(",");
+        format!(
+            r#"{{"episode":0,"step":{i},"obs":[{obs}],"action":[0.5],"reward":1,"next_obs":[{obs}],"terminated":false,"truncated":false}}"#
+        )
+    }
+
+    /// Writes `n` messages (obs 40), `bad` replacing some of them, and
+    /// returns the path and the index of the second chunk's first message.
+    fn log(dir: &Path, n: u32, bad: &[(u32, String)]) -> (std::path::PathBuf, u32) {
+        let path = dir.join(format!("log-{}.mcap", bad.first().map_or(0, |b| b.0)));
+        let mut w = McapWriter::create(&path, "test").unwrap();
+        let ch = w.add_channel(DEFAULT_TOPIC, "json", None).unwrap();
+        for i in 0..n {
+            let good = message(i, 40);
+            // A bad message padded to the good one's length, so the
+            // chunks hold the same messages whatever is bad.
+            let msg = bad
+                .iter()
+                .find(|(at, _)| *at == i)
+                .map_or_else(|| good.clone(), |(_, m)| format!("{m:<w$}", w = good.len()));
+            w.write(ch, i, 1000 + u64::from(i), msg.as_bytes()).unwrap();
+        }
+        w.finish().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let mut chunks: Vec<_> = summary.chunk_indexes.iter().collect();
+        chunks.sort_by_key(|c| c.chunk_start_offset);
+        assert!(chunks.len() >= 2, "{} chunks", chunks.len());
+        let first = summary.read_message_indexes(&bytes, chunks[0]).unwrap();
+        let second = first.values().map(Vec::len).sum::<usize>() as u32;
+        (path, second)
+    }
+
+    fn error(path: &Path) -> String {
+        read(path, &ReadOptions::default(), &NoProgress)
+            .expect_err("an error")
+            .to_string()
+    }
+
+    /// Chunks are read in parallel, each into its own part; the error is
+    /// still the file's first bad message, whether it opens a chunk (a
+    /// dimension that differs from the file's, found only when the parts
+    /// are joined) or lies inside one, and whatever follows it in its chunk.
+    #[test]
+    fn the_first_bad_message_is_named_across_chunks() {
+        let dir = tempfile::tempdir().unwrap();
+        let n = 8000;
+        let (_, b) = log(dir.path(), n, &[]);
+        let short = |i| message(i, 2);
+        let broken = || "{".to_string();
+        for (bad, at, what) in [
+            (
+                vec![(b, short(b)), (b + 1, broken())],
+                b,
+                "`obs` has 2 values, expected 40",
+            ),
+            (
+                vec![(b - 1, short(b - 1)), (b, broken())],
+                b - 1,
+                "`obs` has 2 values",
+            ),
+            (
+                vec![(b + 3, broken()), (b + 4, short(b + 4))],
+                b + 3,
+                "message",
+            ),
+            (vec![(0, short(0))], 1, "`obs` has 40 values, expected 2"),
+        ] {
+            let (path, second) = log(dir.path(), n, &bad);
+            assert_eq!(
+                second, b,
+                "the chunking does not depend on the bad messages"
+            );
+            let err = error(&path);
+            assert!(
+                err.contains(&format!("message {at}:")) && err.contains(what),
+                "{at}: {err}"
+            );
         }
     }
 }

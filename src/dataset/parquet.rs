@@ -71,20 +71,22 @@ pub fn read(path: &Path, opts: &ReadOptions, _progress: &dyn Progress) -> Result
 }
 
 /// Writes a normalised dataset with its metadata (atomically: see
-/// [`io::parquet::write`]).
-pub fn write(path: &Path, meta: &DatasetMeta, t: &Transitions) -> Result<()> {
+/// [`io::parquet::write`]). The row groups are slices of one record batch
+/// that takes over `t`'s memory, so nothing is copied before encoding.
+pub fn write(path: &Path, meta: &DatasetMeta, t: Transitions) -> Result<()> {
     let schema = Arc::new(arrow_schema(t.obs_dim, t.act_dim));
     let json = serde_json::to_string(meta).map_err(|e| Error::input(path, e.to_string()))?;
-    let n = t.len();
-    let step = io::parquet::ROW_GROUP_ROWS;
-    let batches = (0..n.div_ceil(step).max(1)).map(|b| {
-        let (start, end) = (b * step, ((b + 1) * step).min(n));
-        t.to_record_batch(start, end).map_err(|source| {
-            Error::Io(io::Error::Arrow {
-                path: path.to_path_buf(),
-                source,
-            })
+    let arrow = |source| {
+        Error::Io(io::Error::Arrow {
+            path: path.to_path_buf(),
+            source,
         })
+    };
+    let batch = t.into_record_batch().map_err(arrow)?;
+    let (n, step) = (batch.num_rows(), io::parquet::ROW_GROUP_ROWS);
+    let batches = (0..n.div_ceil(step).max(1)).map(|b| {
+        let start = b * step;
+        Ok::<_, Error>(batch.slice(start, step.min(n - start)))
     });
     io::parquet::write(path, schema, &[(METADATA_KEY, json)], batches)
 }

@@ -281,32 +281,51 @@ impl Transitions {
         t
     }
 
-    /// The Arrow record batch of rows `start..end`.
+    /// The Arrow record batch of rows `start..end` (a copy).
     pub fn to_record_batch(
         &self,
         start: usize,
         end: usize,
     ) -> Result<RecordBatch, arrow::error::ArrowError> {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        Transitions {
+            obs_dim: o,
+            act_dim: a,
+            episode: self.episode[start..end].to_vec(),
+            step: self.step[start..end].to_vec(),
+            obs: self.obs[start * o..end * o].to_vec(),
+            action: self.action[start * a..end * a].to_vec(),
+            reward: self.reward[start..end].to_vec(),
+            next_obs: self.next_obs[start * o..end * o].to_vec(),
+            terminated: self.terminated[start..end].to_vec(),
+            truncated: self.truncated[start..end].to_vec(),
+            timestamp_ns: self.timestamp_ns[start..end].to_vec(),
+        }
+        .into_record_batch()
+    }
+
+    /// The whole dataset as one Arrow record batch, its columns taking
+    /// over the vectors' memory (no copy; slices of it are free too).
+    pub fn into_record_batch(self) -> Result<RecordBatch, arrow::error::ArrowError> {
         let schema: SchemaRef = Arc::new(arrow_schema(self.obs_dim, self.act_dim));
-        let vec_col = |v: &[f32], dim: usize| -> Result<ArrayRef, arrow::error::ArrowError> {
-            let values = Float32Array::from(v[start * dim..end * dim].to_vec());
+        let vec_col = |v: Vec<f32>, dim: usize| -> Result<ArrayRef, arrow::error::ArrowError> {
             Ok(Arc::new(FixedSizeListArray::try_new(
                 item_field(),
                 dim as i32,
-                Arc::new(values),
+                Arc::new(Float32Array::from(v)),
                 None,
             )?))
         };
         let columns: Vec<ArrayRef> = vec![
-            Arc::new(UInt32Array::from(self.episode[start..end].to_vec())),
-            Arc::new(UInt32Array::from(self.step[start..end].to_vec())),
-            vec_col(&self.obs, self.obs_dim)?,
-            vec_col(&self.action, self.act_dim)?,
-            Arc::new(Float32Array::from(self.reward[start..end].to_vec())),
-            vec_col(&self.next_obs, self.obs_dim)?,
-            Arc::new(BooleanArray::from(self.terminated[start..end].to_vec())),
-            Arc::new(BooleanArray::from(self.truncated[start..end].to_vec())),
-            Arc::new(Int64Array::from(self.timestamp_ns[start..end].to_vec())),
+            Arc::new(UInt32Array::from(self.episode)),
+            Arc::new(UInt32Array::from(self.step)),
+            vec_col(self.obs, self.obs_dim)?,
+            vec_col(self.action, self.act_dim)?,
+            Arc::new(Float32Array::from(self.reward)),
+            vec_col(self.next_obs, self.obs_dim)?,
+            Arc::new(BooleanArray::from(self.terminated)),
+            Arc::new(BooleanArray::from(self.truncated)),
+            Arc::new(Int64Array::from(self.timestamp_ns)),
         ];
         RecordBatch::try_new(schema, columns)
     }

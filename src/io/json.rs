@@ -87,6 +87,80 @@ impl<'de> Visitor<'de> for ValueVisitor {
     }
 }
 
+/// The significant digits of a number as they are scanned: leading zeros
+/// skipped, the rest accumulated while they fit 19 places.
+struct Significand {
+    m: u64,
+    /// Digits in `m` (from the first non-zero one).
+    sig: u32,
+    /// Whether every significant digit is in `m`.
+    fits: bool,
+}
+
+impl Significand {
+    fn new() -> Self {
+        Significand {
+            m: 0,
+            sig: 0,
+            fits: true,
+        }
+    }
+
+    /// Consumes the run of ASCII digits at `d[i..]` and returns where it
+    /// ends: eight at a time while they fit (SWAR, as simdjson does), then
+    /// one at a time.
+    #[inline(always)]
+    fn digits(&mut self, d: &[u8], mut i: usize) -> usize {
+        while self.sig <= 11
+            && let Some(v) = eight_digits(d, i)
+        {
+            self.sig = if self.m == 0 {
+                v.checked_ilog10().map_or(0, |l| l + 1)
+            } else {
+                self.sig + 8
+            };
+            self.m = self.m * 100_000_000 + v;
+            i += 8;
+        }
+        while let Some(&c) = d.get(i).filter(|c| c.is_ascii_digit()) {
+            if self.m != 0 || c != b'0' {
+                if self.sig == 19 {
+                    self.fits = false;
+                } else {
+                    self.m = self.m * 10 + u64::from(c - b'0');
+                    self.sig += 1;
+                }
+            }
+            i += 1;
+        }
+        i
+    }
+}
+
+/// The value of the eight ASCII digits at `d[i..i + 8]`; `None` unless
+/// there are eight and all are digits.
+#[inline(always)]
+fn eight_digits(d: &[u8], i: usize) -> Option<u64> {
+    let bytes: [u8; 8] = d.get(i..i + 8)?.try_into().ok()?;
+    let x = u64::from_le_bytes(bytes);
+    // Each byte is 0x30..=0x39: its high nibble is 3, and adding 6 to it
+    // does not carry out of the low nibble.
+    let high = 0xF0F0_F0F0_F0F0_F0F0u64;
+    if (x & high) | ((x.wrapping_add(0x0606_0606_0606_0606) & high) >> 4) != 0x3333_3333_3333_3333 {
+        return None;
+    }
+    // Pairs, then quadruples, then all eight (the first digit is the
+    // lowest byte).
+    let x = x - 0x3030_3030_3030_3030;
+    let x = x.wrapping_mul(10) + (x >> 8);
+    let mask = 0x0000_00FF_0000_00FFu64;
+    let x = (x & mask)
+        .wrapping_mul(0x000F_4240_0000_0064)
+        .wrapping_add(((x >> 16) & mask).wrapping_mul(0x0000_2710_0000_0001))
+        >> 32;
+    Some(x)
+}
+
 /// A JSON number as [`Cursor`] scans it.
 struct NumberToken<'a> {
     text: &'a [u8],
@@ -139,8 +213,10 @@ impl<'a> Cursor<'a> {
         self.pos == self.data.len()
     }
 
-    /// A string without escapes (a key), then the `:` after it.
-    pub fn key(&mut self) -> Option<&'a str> {
+    /// A string without escapes (a key), then the `:` after it; its bytes
+    /// (compared with known keys, so never checked as UTF-8: a key that is
+    /// not is simply none of them).
+    pub fn key(&mut self) -> Option<&'a [u8]> {
         if !self.eat(b'"') {
             return None;
         }
@@ -151,8 +227,7 @@ impl<'a> Cursor<'a> {
             return None;
         }
         self.pos = start + len + 1;
-        let key = std::str::from_utf8(bytes).ok()?;
-        self.eat(b':').then_some(key)
+        self.eat(b':').then_some(bytes)
     }
 
     /// The token of a JSON number (`-?(0|[1-9]d*)(.d+)?([eE][+-]?d+)?`),
@@ -171,43 +246,23 @@ impl<'a> Cursor<'a> {
         if negative {
             i += 1;
         }
-        // The significant digits (leading zeros skipped), while they fit.
-        let (mut m, mut sig, mut fits) = (0u64, 0u32, true);
-        let mut digit = |c: u8| {
-            if m == 0 && c == b'0' {
-                return;
-            }
-            if sig == 19 {
-                fits = false;
-                return;
-            }
-            m = m * 10 + u64::from(c - b'0');
-            sig += 1;
-        };
+        let mut sig = Significand::new();
         let mut e10: i64 = 0;
         match d.get(i) {
             Some(b'0') => i += 1,
-            Some(b'1'..=b'9') => {
-                while let Some(&c) = d.get(i).filter(|c| c.is_ascii_digit()) {
-                    digit(c);
-                    i += 1;
-                }
-            }
+            Some(b'1'..=b'9') => i = sig.digits(d, i),
             _ => return None,
         }
         let mut integer = true;
         if d.get(i) == Some(&b'.') {
             i += 1;
             integer = false;
-            let first = i;
-            while let Some(&c) = d.get(i).filter(|c| c.is_ascii_digit()) {
-                digit(c);
-                e10 -= 1;
-                i += 1;
-            }
-            if i == first {
+            let end = sig.digits(d, i);
+            if end == i {
                 return None;
             }
+            e10 -= (end - i) as i64;
+            i = end;
         }
         if let Some(b'e' | b'E') = d.get(i) {
             i += 1;
@@ -239,7 +294,7 @@ impl<'a> Cursor<'a> {
             text: &d[start..i],
             integer,
             negative,
-            digits: fits.then_some(m),
+            digits: sig.fits.then_some(sig.m),
             e10,
         })
     }
@@ -308,11 +363,9 @@ impl<'a> Cursor<'a> {
                 return None;
             }
             out.push(x);
-            if self.eat(b']') {
-                return Some(());
-            }
+            // The separator first: it is the common case.
             if !self.eat(b',') {
-                return None;
+                return self.eat(b']').then_some(());
             }
         }
     }
@@ -360,6 +413,17 @@ mod tests {
             "1E5",
             "1e+5",
             "-2.5E-3",
+            // Runs of eight digits and more (read eight at a time while
+            // they fit), with leading zeros inside them.
+            "0.00000000123456789",
+            "0.0000000000000000",
+            "10000000.00000001",
+            "123456789012.5",
+            "1.0000000000000000000001",
+            "99999999999999999999.9",
+            "12345678123456781234.5",
+            "0.1234567812345678",
+            "-87654321.87654321e-3",
         ]
         .iter()
         .map(|s| s.to_string())
@@ -384,6 +448,10 @@ mod tests {
             let want: f64 = fast_float2::parse(t.as_bytes()).unwrap();
             assert_eq!(got.to_bits(), want.to_bits(), "{t}");
             assert!(c.eat(b','), "{t}: the cursor must stop after the number");
+            // And at the very end of the input.
+            let mut c = Cursor::new(t.as_bytes());
+            assert_eq!(c.number().map(f64::to_bits), Some(want.to_bits()), "{t}");
+            assert!(c.at_end(), "{t}");
         }
     }
 

@@ -132,8 +132,11 @@ pub struct ReadStats {
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
 }
 
-/// Messages decoded per parallel batch.
+/// Messages read per batch of a file read in order.
 const BATCH: usize = 16 * 1024;
+
+/// Messages per part of a batch (one thread folds a part).
+const PART: usize = 1024;
 
 struct Pending {
     topic: usize,
@@ -282,43 +285,62 @@ pub fn read_topics<E: From<Error> + Send>(
     path: &Path,
     topics: &[&str],
     progress: &dyn Progress,
-    sink: impl FnMut(Decoded) -> Result<(), E>,
+    mut sink: impl FnMut(Decoded) -> Result<(), E>,
 ) -> Result<ReadStats, E> {
-    let decode = |raw: Raw<'_>| -> Result<Decoded, E> {
+    let decode = |part: &mut Vec<Decoded>, raw: Raw<'_>| -> Result<(), E> {
         let value = raw.decode().map_err(|e| {
             Error::invalid(
                 path,
                 format!("topic {}, message {}: {e}", topics[raw.topic], raw.index),
             )
         })?;
-        Ok(Decoded {
+        part.push(Decoded {
             topic: raw.topic,
             log_time: raw.log_time,
             index: raw.index,
             value,
-        })
+        });
+        Ok(())
     };
-    read_topics_with(path, topics, progress, &decode, |_| {}, sink)
+    read_topics_fold(
+        path,
+        topics,
+        progress,
+        &Vec::new,
+        &decode,
+        |_| {},
+        |part| part.into_iter().try_for_each(&mut sink),
+    )
 }
 
-/// [`read_topics`] with a `map` that decodes each message into what the
-/// caller keeps, run in parallel (so decoding and per-message extraction
-/// cost no sequential time); `sink` gets the results in file order.
-/// `expected` is called first with the summary's message count of the
-/// topics, when the file has a summary with statistics (a sizing hint).
-pub fn read_topics_with<T: Send, E: From<Error> + Send>(
+/// [`read_topics`] with the decoding in the caller's hands, run in
+/// parallel: the messages are read in parts (a chunk of an indexed file, a
+/// slice of a batch otherwise), each part on one thread, `fold` adding
+/// each message of a part to the part's accumulator (made by `new`), so
+/// decoding and extraction cost no sequential time and no allocation per
+/// message; `sink` gets the parts in file order. `expected` is called
+/// first with the summary's message count of the topics, when the file
+/// has a summary with statistics (a sizing hint).
+pub fn read_topics_fold<A: Send, E: From<Error> + Send>(
     path: &Path,
     topics: &[&str],
     progress: &dyn Progress,
-    map: &(dyn Fn(Raw<'_>) -> Result<T, E> + Sync),
+    new: &(dyn Fn() -> A + Sync),
+    fold: &(dyn Fn(&mut A, Raw<'_>) -> Result<(), E> + Sync),
     expected: impl FnOnce(u64),
-    mut sink: impl FnMut(T) -> Result<(), E>,
+    mut sink: impl FnMut(A) -> Result<(), E>,
 ) -> Result<ReadStats, E> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    // Mapped, not read: the file's pages come from the page cache as they
+    // are touched, with no copy into fresh memory.
+    // SAFETY: the map is only read; a file truncated by another process
+    // while it is read is outside what any reader can defend against.
+    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+    let bytes: &[u8] = &map;
     if !bytes.starts_with(MAGIC) {
         return Err(Error::invalid(path, "not an MCAP file (bad magic)").into());
     }
-    let summary = mcap::Summary::read(&bytes).ok().flatten();
+    let summary = mcap::Summary::read(bytes).ok().flatten();
     let total = summary
         .as_ref()
         .and_then(|s| s.stats.as_ref().map(|st| st.message_count));
@@ -338,17 +360,17 @@ pub fn read_topics_with<T: Send, E: From<Error> + Send>(
     let task = progress.task(&format!("reading {}", path.display()), total);
     let plan = summary
         .as_ref()
-        .and_then(|s| ChunkPlan::new(&bytes, path, s, topics))
+        .and_then(|s| ChunkPlan::new(bytes, path, s, topics))
         .transpose()?;
     let scanned = match plan {
         Some(plan) => {
-            read_chunks(&bytes, path, &plan, map, &mut sink, &*task)?;
+            read_chunks(bytes, path, &plan, new, fold, &mut sink, &*task)?;
             Scan {
                 counts: plan.counts,
                 seen_topics: plan.seen_topics,
             }
         }
-        None => read_linear(&bytes, path, topics, map, &mut sink, &*task)?,
+        None => read_linear(bytes, path, topics, new, fold, &mut sink, &*task)?,
     };
     task.finish();
     let Scan {
@@ -375,7 +397,7 @@ pub fn read_topics_with<T: Send, E: From<Error> + Send>(
             s.metadata_indexes
                 .iter()
                 .filter_map(|i| {
-                    let m = mcap::read::metadata(&bytes, i).ok()?;
+                    let m = mcap::read::metadata(bytes, i).ok()?;
                     Some((i.name.clone(), m.metadata))
                 })
                 .collect()
@@ -477,31 +499,35 @@ impl<'s> ChunkPlan<'s> {
 /// Reads the chunks of `plan` in parallel (each decompressed, CRC-checked
 /// and its messages mapped on one thread), a window of chunks at a time,
 /// and gives `sink` the results in file order.
-fn read_chunks<T: Send, E: From<Error> + Send>(
+fn read_chunks<A: Send, E: From<Error> + Send>(
     bytes: &[u8],
     path: &Path,
     plan: &ChunkPlan<'_>,
-    map: &(dyn Fn(Raw<'_>) -> Result<T, E> + Sync),
-    sink: &mut impl FnMut(T) -> Result<(), E>,
+    new: &(dyn Fn() -> A + Sync),
+    fold: &(dyn Fn(&mut A, Raw<'_>) -> Result<(), E> + Sync),
+    sink: &mut impl FnMut(A) -> Result<(), E>,
     task: &dyn Task,
 ) -> Result<(), E> {
-    let chunk = |c: usize| -> Result<(Vec<T>, u64), E> {
+    let chunk = |c: usize| -> Result<(A, u64), E> {
         let (index, first) = &plan.chunks[c];
         let at = index.chunk_start_offset;
         let bad = |e: mcap::McapError| Error::invalid(path, format!("chunk at byte {at}: {e}"));
         let mut next = first.clone();
-        let (mut out, mut read) = (Vec::new(), 0u64);
+        let (mut out, mut read) = (new(), 0u64);
         for msg in plan.summary.stream_chunk(bytes, index).map_err(bad)? {
             let msg = msg.map_err(bad)?;
             read += 1;
             if let Some((t, decoder)) = plan.channels.get(&msg.channel.id) {
-                out.push(map(Raw {
-                    topic: *t,
-                    log_time: msg.log_time,
-                    index: next[*t],
-                    data: &msg.data,
-                    decoder,
-                })?);
+                fold(
+                    &mut out,
+                    Raw {
+                        topic: *t,
+                        log_time: msg.log_time,
+                        index: next[*t],
+                        data: &msg.data,
+                        decoder,
+                    },
+                )?;
                 next[*t] += 1;
             }
         }
@@ -522,16 +548,14 @@ fn read_chunks<T: Send, E: From<Error> + Send>(
         if interrupted() {
             return Err(Error::Decode("interrupted".into()).into());
         }
-        let decoded: Vec<Result<(Vec<T>, u64), E>> = (start..(start + window).min(n))
+        let decoded: Vec<Result<(A, u64), E>> = (start..(start + window).min(n))
             .into_par_iter()
             .map(chunk)
             .collect();
         for d in decoded {
             let (out, read) = d?;
             task.inc(read);
-            for x in out {
-                sink(x)?;
-            }
+            sink(out)?;
         }
     }
     Ok(())
@@ -540,12 +564,13 @@ fn read_chunks<T: Send, E: From<Error> + Send>(
 /// Reads the file in order: one thread reads it and decompresses its
 /// chunks while the others decode the previous batch (a bounded channel of
 /// batches keeps the two overlapped and the memory bounded).
-fn read_linear<T: Send, E: From<Error> + Send>(
+fn read_linear<A: Send, E: From<Error> + Send>(
     bytes: &[u8],
     path: &Path,
     topics: &[&str],
-    map: &(dyn Fn(Raw<'_>) -> Result<T, E> + Sync),
-    sink: &mut impl FnMut(T) -> Result<(), E>,
+    new: &(dyn Fn() -> A + Sync),
+    fold: &(dyn Fn(&mut A, Raw<'_>) -> Result<(), E> + Sync),
+    sink: &mut impl FnMut(A) -> Result<(), E>,
     task: &dyn Task,
 ) -> Result<Scan, E> {
     let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Batch, Error>>(2);
@@ -559,17 +584,22 @@ fn read_linear<T: Send, E: From<Error> + Send>(
             if interrupted() {
                 return Err(Error::Decode("interrupted".into()).into());
             }
-            let decoded: Vec<Result<T, E>> = batch
+            let decoded: Vec<Result<A, E>> = batch
                 .messages
-                .par_iter()
-                .map(|p| {
-                    map(Raw {
-                        topic: p.topic,
-                        log_time: p.log_time,
-                        index: p.index,
-                        data: &batch.data[p.span.clone()],
-                        decoder: &p.decoder,
-                    })
+                .par_chunks(PART)
+                .map(|part| {
+                    let mut out = new();
+                    for p in part {
+                        let raw = Raw {
+                            topic: p.topic,
+                            log_time: p.log_time,
+                            index: p.index,
+                            data: &batch.data[p.span.clone()],
+                            decoder: &p.decoder,
+                        };
+                        fold(&mut out, raw)?;
+                    }
+                    Ok(out)
                 })
                 .collect();
             task.inc(batch.read);
@@ -636,13 +666,14 @@ mod tests {
         .unwrap();
         assert_eq!(stats.messages, vec![2000, 2000]);
 
-        let decode = |raw: Raw<'_>| -> Result<Decoded, Error> {
-            Ok(Decoded {
+        let decode = |part: &mut Vec<Decoded>, raw: Raw<'_>| -> Result<(), Error> {
+            part.push(Decoded {
                 topic: raw.topic,
                 log_time: raw.log_time,
                 index: raw.index,
                 value: raw.decode().map_err(Error::Decode)?,
-            })
+            });
+            Ok(())
         };
         let mut linear = Vec::new();
         let task = NoProgress.task("", None);
@@ -650,9 +681,10 @@ mod tests {
             &bytes,
             &path,
             &topics,
+            &Vec::new,
             &decode,
-            &mut |d| {
-                linear.push(seen(d));
+            &mut |part: Vec<Decoded>| {
+                linear.extend(part.into_iter().map(seen));
                 Ok::<_, Error>(())
             },
             &*task,

@@ -47,7 +47,7 @@ fn write_dataset(path: &Path) {
         transitions: t.len() as u64,
         lvrep_version: lvrep::VERSION.into(),
     };
-    lvrep::dataset::parquet::write(path, &meta, &t).unwrap();
+    lvrep::dataset::parquet::write(path, &meta, t).unwrap();
 }
 
 const CONFIG: &str =

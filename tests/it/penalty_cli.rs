@@ -360,7 +360,8 @@ fn random_actions_get_a_larger_penalty_than_the_logged_ones() {
         x = (x * 7.31 + 0.417).fract();
         *a = 2.0 * x - 1.0;
     }
-    lvrep::dataset::parquet::write(&dir.join("rand.parquet"), &meta, &t).unwrap();
+    let n = t.len();
+    lvrep::dataset::parquet::write(&dir.join("rand.parquet"), &meta, t).unwrap();
     let random = run_ok(
         dir,
         &[
@@ -376,10 +377,7 @@ fn random_actions_get_a_larger_penalty_than_the_logged_ones() {
     );
     let b_logged = logged["result"]["b"]["mean"].as_f64().unwrap();
     let b_random = random["b"]["mean"].as_f64().unwrap();
-    println!(
-        "{} transitions: mean b logged {b_logged:.3e}, random {b_random:.3e}",
-        t.len()
-    );
+    println!("{n} transitions: mean b logged {b_logged:.3e}, random {b_random:.3e}");
     assert!(
         b_random > 3.0 * b_logged,
         "b at random actions ({b_random}) must be well above b at logged ones ({b_logged})"

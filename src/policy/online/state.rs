@@ -353,7 +353,7 @@ pub fn save(out: &Path, run: &Run<'_>, seconds: f64) -> Result<()> {
         .map_err(Error::io(&dir))?;
     let at = tmp.path();
     format::write_into(at, &run.frame.config, &run.actor.tensors()?)?;
-    crate::dataset::parquet::write(&at.join(REPLAY_FILE), &run.meta(), &run.buffer)?;
+    crate::dataset::parquet::write(&at.join(REPLAY_FILE), &run.meta(), run.buffer.clone())?;
 
     let state = at.join(STATE_DIR);
     std::fs::create_dir(&state).map_err(Error::io(&state))?;
