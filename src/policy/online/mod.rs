@@ -479,6 +479,7 @@ impl<'a> Run<'a> {
             },
             next_b: 0.0,
             actor_b: 0.0,
+            bc_weight: 0.0,
         };
         // The buffer keeps every step; sized up front for up to 2^20 of them.
         let rows = config.steps.min(1 << 20) as usize;

@@ -68,6 +68,12 @@ pub struct TrainConfig {
     /// β, the weight of b in targets, actor loss and model rewards.
     /// Default 1.0 (b already carries the penalty's α).
     pub penalty_weight: f64,
+    /// TD3+BC's behaviour term in the actor's loss (not in the paper's
+    /// algorithm). Above 0 the actor minimises
+    /// (α log π − Q + β b)/mean|Q| + `bc_weight`·mean (ã − a)², the Q term
+    /// scaled by its batch's mean magnitude and ã − a in `[-1, 1]` units,
+    /// so 0.4 is TD3+BC's α = 2.5. Default 0 (the paper's actor).
+    pub bc_weight: f64,
     /// `model_rollouts`: steps of each rollout. Default 5.
     pub rollout_horizon: usize,
     /// `model_rollouts`: dataset states each rollout round starts from.
@@ -120,6 +126,7 @@ impl Default for TrainConfig {
             init_temperature: 1.0,
             target_entropy: None,
             penalty_weight: 1.0,
+            bc_weight: 0.0,
             rollout_horizon: 5,
             rollout_batch: 1000,
             rollout_every: 250,

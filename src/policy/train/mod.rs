@@ -274,7 +274,7 @@ impl Frame {
     }
 
     /// Raw actions to `[-1, 1]` units (clipped).
-    fn unit(&self, a: Tensor<2>) -> Tensor<2> {
+    pub(crate) fn unit(&self, a: Tensor<2>) -> Tensor<2> {
         ((a - self.mid.clone()) / self.half.clone()).clamp(-1.0, 1.0)
     }
 }
@@ -756,6 +756,7 @@ impl Trainer<'_> {
             reward_b: if bootstrap { -c.penalty_weight } else { 0.0 },
             next_b: if bootstrap { -c.penalty_weight } else { 0.0 },
             actor_b: if bootstrap { c.penalty_weight } else { 0.0 },
+            bc_weight: c.bc_weight,
         };
         let rollouts = c.pessimism == Pessimism::ModelRollouts;
         if rollouts {

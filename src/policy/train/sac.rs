@@ -43,6 +43,10 @@ pub struct Hyper {
     pub reward_b: f64,
     pub next_b: f64,
     pub actor_b: f64,
+    /// Above 0, TD3+BC's form of the actor's loss: the terms above divided
+    /// by the batch's mean |min Q| (no gradient), plus `bc_weight`·mean
+    /// (ã − a)² in `[-1, 1]` units, a the batch's action.
+    pub bc_weight: f64,
 }
 
 /// The means of one update: critic loss (per critic), actor loss, α after
@@ -98,6 +102,7 @@ impl Sac {
         let (x_n, r_n) = input.encode(b.next_obs, frame.raw(next_a), noise);
         let (x_n, r_n) = (x_n.detach(), r_n.detach());
         let mut v = self.target.min(x_n.clone(), r_n) - alpha.clone() * next_logp;
+        let logged = b.act.clone();
         let (x, r_hat) = input.encode(b.obs.clone(), b.act, noise);
         let (x, r_hat) = (x.detach(), r_hat.detach());
         let b_data = input.penalty(x.clone()).detach();
@@ -123,14 +128,20 @@ impl Sac {
         // Actor.
         let e = matrix(normals(noise, rows * ad), rows, ad, device);
         let draw = actor.sample(frame.norm(b.obs.clone()), e);
-        let (x_pi, r_pi) = input.encode(b.obs, frame.raw(draw.action), noise);
+        let (x_pi, r_pi) = input.encode(b.obs, frame.raw(draw.action.clone()), noise);
         let frozen = self.critics.frozen();
         let b_pi = input.penalty(x_pi.clone());
-        let mut actor_loss = alpha * draw.log_prob.clone() - frozen.min(x_pi, r_pi);
+        let q_pi = frozen.min(x_pi, r_pi);
+        let mut actor_loss = alpha * draw.log_prob.clone() - q_pi.clone();
         if hp.actor_b != 0.0 {
             actor_loss = actor_loss + b_pi.clone() * hp.actor_b;
         }
-        let actor_loss = actor_loss.mean();
+        let mut actor_loss = actor_loss.mean();
+        if hp.bc_weight > 0.0 {
+            let scale = 1.0 / scalar(q_pi.detach().abs().mean())?.max(1e-6);
+            let bc = (draw.action.clone() - frame.unit(logged)).square().mean();
+            actor_loss = actor_loss * scale + bc * hp.bc_weight;
+        }
         let grads = GradientsParams::from_grads(actor_loss.backward(), &*actor);
         let actor_l = scalar(actor_loss.detach())?;
         *actor = self.actor_opt.step(hp.actor_lr, actor.clone(), grads);

@@ -337,3 +337,58 @@ fn refreshing_the_penalty_from_the_same_model_changes_nothing() {
     assert_ne!(moved.factor, penalty.factor);
     assert_eq!(moved.rff, penalty.rff);
 }
+
+/// `bc_weight` pulls the policy to the logged actions: after the same
+/// steps from the same seed, the deterministic actions are much nearer the
+/// data's with it than without it (mean squared distance in action units).
+#[test]
+fn the_behaviour_term_pulls_the_policy_to_the_data() {
+    let (model, penalty, mut data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
+    // A behaviour policy the data can show: a = (0.4 sin s₀, −0.3).
+    for i in 0..data.len() {
+        let s0 = data.obs[i * 3];
+        data.action[i * 2] = 0.4 * s0.sin();
+        data.action[i * 2 + 1] = -0.3;
+    }
+    let meta = DatasetMeta {
+        obs_dim: 3,
+        act_dim: 2,
+        env: None,
+        source: vec![],
+        episodes: 20,
+        transitions: data.len() as u64,
+        lvrep_version: crate::VERSION.into(),
+    };
+    let inputs = Inputs {
+        data: &data,
+        meta: &meta,
+        lvrep: Some((&model, &penalty)),
+    };
+    let distance = |bc_weight: f64| {
+        let config = TrainConfig {
+            steps: 300,
+            log_every: 100,
+            actor_lr: 3e-3,
+            bc_weight,
+            ..tiny_config(Algo::LvrepSac, Pessimism::PenalisedBootstrap, 1)
+        };
+        let out = train(&inputs, &config, &NoProgress).unwrap();
+        let actor = Actor::new(out.last.config.clone(), &out.last.tensors).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let (mut sum, mut a) = (0.0, Vec::new());
+        for i in 0..data.len() {
+            let row = data.row(i);
+            let o: Vec<f64> = row.obs.iter().map(|&x| f64::from(x)).collect();
+            actor.act(&o, Sampling::DETERMINISTIC, &mut rng, &mut a);
+            sum += a
+                .iter()
+                .zip(row.action)
+                .map(|(x, y)| (f64::from(*x) - f64::from(*y)).powi(2))
+                .sum::<f64>();
+        }
+        sum / data.len() as f64
+    };
+    let (without, with) = (distance(0.0), distance(10.0));
+    println!("mean squared distance to the logged actions: {without:.4} without, {with:.4} with");
+    assert!(with < 0.5 * without, "{with} vs {without}");
+}
