@@ -23,7 +23,9 @@ D4RL reproduction scripts (written out below, in PEERS); every network on
 shape at the paper's sizes (LVREP_PIPELINES below), every stage run afresh
 (a temporary cache) so its wall time counts them all. `lvrep-bc`: lvrep's
 behaviour-cloning baseline at the same budget (LVREP_PIPELINES), a reference for
-what the data's own actions score (not a peer in the speed ratio).
+what the data's own actions score (not a peer in the speed ratio). `lvrep+bc`:
+LV-Rep with TD3+BC's behaviour term in its actor's loss (`bc_weight`, not in
+the paper) at ℓ = 16 (LVREP_PIPELINES).
 """
 
 import argparse
@@ -155,6 +157,26 @@ kind = "train"
 data = {{ stage = "dataset" }}
 penalty = {{ stage = "penalty" }}
 [stages.policy.train]
+""" + TRAIN_BUDGET,
+    # LV-Rep with TD3+BC's behaviour term in the actor's loss (`bc_weight`
+    # 0.4 = TD3+BC's α 2.5; not in the paper) and the random features'
+    # length scale at √d_z = 16, where the closed-form φ of the 256-dim
+    # latent does not vanish (offline-notes.md).
+    "lvrep+bc": PIPELINE_HEAD + """[stages.model]
+kind = "fit"
+data = {{ stage = "dataset" }}
+[stages.penalty]
+kind = "penalty"
+data = {{ stage = "dataset" }}
+model = {{ stage = "model" }}
+[stages.penalty.penalty]
+length_scale = 16.0
+[stages.policy]
+kind = "train"
+data = {{ stage = "dataset" }}
+penalty = {{ stage = "penalty" }}
+[stages.policy.train]
+bc_weight = 0.4
 """ + TRAIN_BUDGET,
     "lvrep-bc": PIPELINE_HEAD + """[stages.policy]
 kind = "train"
