@@ -144,40 +144,27 @@ eval_episodes = {episodes}
 # lvrep's pipelines as format strings: LV-Rep (fit, penalty, train), and
 # lvrep's behaviour-cloning baseline (`train --algo bc`) at the same budget,
 # the reference for what the data's own actions are worth.
-LVREP_PIPELINES = {
-    "lvrep": PIPELINE_HEAD + """[stages.model]
+LV_REP = PIPELINE_HEAD + """[stages.model]
 kind = "fit"
 data = {{ stage = "dataset" }}
 [stages.penalty]
 kind = "penalty"
 data = {{ stage = "dataset" }}
 model = {{ stage = "model" }}
-[stages.policy]
+{penalty}[stages.policy]
 kind = "train"
 data = {{ stage = "dataset" }}
 penalty = {{ stage = "penalty" }}
 [stages.policy.train]
-""" + TRAIN_BUDGET,
+{train}""" + TRAIN_BUDGET
+LVREP_PIPELINES = {
+    "lvrep": LV_REP.replace("{penalty}", "").replace("{train}", ""),
     # LV-Rep with TD3+BC's behaviour term in the actor's loss (`bc_weight`
     # 0.4 = TD3+BC's α 2.5; not in the paper) and the random features'
     # length scale at √d_z = 16, where the closed-form φ of the 256-dim
     # latent does not vanish (offline-notes.md).
-    "lvrep+bc": PIPELINE_HEAD + """[stages.model]
-kind = "fit"
-data = {{ stage = "dataset" }}
-[stages.penalty]
-kind = "penalty"
-data = {{ stage = "dataset" }}
-model = {{ stage = "model" }}
-[stages.penalty.penalty]
-length_scale = 16.0
-[stages.policy]
-kind = "train"
-data = {{ stage = "dataset" }}
-penalty = {{ stage = "penalty" }}
-[stages.policy.train]
-bc_weight = 0.4
-""" + TRAIN_BUDGET,
+    "lvrep+bc": LV_REP.replace("{penalty}", "[stages.penalty.penalty]\nlength_scale = 16.0\n")
+                      .replace("{train}", "bc_weight = 0.4\n"),
     "lvrep-bc": PIPELINE_HEAD + """[stages.policy]
 kind = "train"
 data = {{ stage = "dataset" }}

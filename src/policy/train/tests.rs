@@ -227,6 +227,20 @@ fn tiny_config(algo: Algo, pessimism: Pessimism, seed: u64) -> TrainConfig {
     }
 }
 
+/// The metadata of [`fitted`]'s data, naming no simulated env (so nothing
+/// is evaluated).
+fn no_env_meta(data: &Transitions) -> DatasetMeta {
+    DatasetMeta {
+        obs_dim: 3,
+        act_dim: 2,
+        env: None,
+        source: vec![],
+        episodes: 20,
+        transitions: data.len() as u64,
+        lvrep_version: crate::VERSION.into(),
+    }
+}
+
 fn bits(s: &Snapshot) -> Vec<(String, Vec<u32>)> {
     s.tensors
         .iter()
@@ -240,15 +254,7 @@ fn bits(s: &Snapshot) -> Vec<(String, Vec<u32>)> {
 #[test]
 fn the_same_seed_gives_the_same_policy_bits() {
     let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::MonteCarlo);
-    let meta = DatasetMeta {
-        obs_dim: 3,
-        act_dim: 2,
-        env: None,
-        source: vec![],
-        episodes: 20,
-        transitions: data.len() as u64,
-        lvrep_version: crate::VERSION.into(),
-    };
+    let meta = no_env_meta(&data);
     let inputs = Inputs {
         data: &data,
         meta: &meta,
@@ -350,15 +356,7 @@ fn the_behaviour_term_pulls_the_policy_to_the_data() {
         data.action[i * 2] = 0.4 * s0.sin();
         data.action[i * 2 + 1] = -0.3;
     }
-    let meta = DatasetMeta {
-        obs_dim: 3,
-        act_dim: 2,
-        env: None,
-        source: vec![],
-        episodes: 20,
-        transitions: data.len() as u64,
-        lvrep_version: crate::VERSION.into(),
-    };
+    let meta = no_env_meta(&data);
     let inputs = Inputs {
         data: &data,
         meta: &meta,
