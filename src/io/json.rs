@@ -87,6 +87,12 @@ impl<'de> Visitor<'de> for ValueVisitor {
     }
 }
 
+/// The powers of ten an f64 holds exactly.
+const POW10: [f64; 23] = [
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
+    1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+];
+
 /// The significant digits of a number as they are scanned: leading zeros
 /// skipped, the rest accumulated while they fit 19 places.
 struct Significand {
@@ -307,11 +313,9 @@ impl<'a> Cursor<'a> {
     /// loggers write at float32 precision). Anything else goes to
     /// `fast-float2`.
     pub fn number(&mut self) -> Option<f64> {
-        /// The powers of ten an f64 holds exactly.
-        const POW10: [f64; 23] = [
-            1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
-            1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
-        ];
+        if let Some(x) = self.plain_decimal() {
+            return Some(x);
+        }
         let t = self.number_token()?;
         if let Some(m) = t.digits.filter(|&m| m <= 1 << 53)
             && (-22..=22).contains(&t.e10)
@@ -326,6 +330,55 @@ impl<'a> Cursor<'a> {
         }
         let x: f64 = fast_float2::parse(t.text).ok()?;
         x.is_finite().then_some(x)
+    }
+
+    /// The common form in one pass: `-?(0|[1-9]d*)(.d+)?` with no
+    /// exponent and at most 19 digits in all, whose value (digits as an
+    /// integer ≤ 2^53 over 10^fraction digits) Clinger's fast path gives
+    /// exactly. `None`, with the cursor not moved, for anything else (the
+    /// general path then reads or rejects it).
+    #[inline(always)]
+    fn plain_decimal(&mut self) -> Option<f64> {
+        self.ws();
+        let d = self.data;
+        let start = self.pos;
+        let negative = d.get(start) == Some(&b'-');
+        let int_start = start + usize::from(negative);
+        let mut i = int_start;
+        // Wrapping: a run too long to fit is refused by its length below.
+        let mut m = 0u64;
+        while let Some(v) = d.get(i).map(|c| c.wrapping_sub(b'0')).filter(|v| *v <= 9) {
+            m = m.wrapping_mul(10).wrapping_add(u64::from(v));
+            i += 1;
+        }
+        let int_len = i - int_start;
+        if int_len == 0 || (int_len > 1 && d[int_start] == b'0') {
+            return None;
+        }
+        let mut frac_len = 0;
+        if d.get(i) == Some(&b'.') {
+            let frac_start = i + 1;
+            i = frac_start;
+            if let Some(v) = eight_digits(d, i) {
+                m = m.wrapping_mul(100_000_000).wrapping_add(v);
+                i += 8;
+            }
+            while let Some(v) = d.get(i).map(|c| c.wrapping_sub(b'0')).filter(|v| *v <= 9) {
+                m = m.wrapping_mul(10).wrapping_add(u64::from(v));
+                i += 1;
+            }
+            frac_len = i - frac_start;
+            if frac_len == 0 {
+                return None;
+            }
+        }
+        if int_len + frac_len > 19 || m > 1 << 53 || matches!(d.get(i), Some(b'e' | b'E')) {
+            return None;
+        }
+        // At most 19 digits, so at most 18 after the point: within 10^22.
+        let x = m as f64 / POW10[frac_len];
+        self.pos = i;
+        Some(if negative { -x } else { x })
     }
 
     /// A non-negative integer written without fraction or exponent.
@@ -424,6 +477,15 @@ mod tests {
             "12345678123456781234.5",
             "0.1234567812345678",
             "-87654321.87654321e-3",
+            // The one-pass form's edges: 19 digits in all, 18 after the
+            // point, digits just above 2^53, a leading zero run.
+            "1234567890.123456789",
+            "0.000000000000000001",
+            "-0.000000000000000009",
+            "9007199254740993.0",
+            "900719925474099.3",
+            "12345678901234567890.5",
+            "0.00000000000000000012",
         ]
         .iter()
         .map(|s| s.to_string())
