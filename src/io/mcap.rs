@@ -331,6 +331,9 @@ pub fn read_topics_fold<A: Send, E: From<Error> + Send>(
     mut sink: impl FnMut(A) -> Result<(), E>,
 ) -> Result<ReadStats, E> {
     let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    if file.metadata().is_ok_and(|m| m.is_dir()) {
+        return Err(Error::invalid(path, "is a directory, not an MCAP file").into());
+    }
     // Mapped, not read: the file's pages come from the page cache as they
     // are touched, with no copy into fresh memory.
     // SAFETY: the map is only read; a file truncated by another process

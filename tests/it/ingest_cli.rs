@@ -282,6 +282,14 @@ fn ingest_fails(input: &str, extra: &[&str]) -> String {
 }
 
 #[test]
+fn a_directory_is_bad_input_in_any_format() {
+    for format in ["auto", "mcap"] {
+        let err = ingest_fails(".", &["--format", format]);
+        assert!(err.contains("is a directory"), "{format}: {err}");
+    }
+}
+
+#[test]
 fn truncated_mcap() {
     let err = ingest_fails("bad-truncated.mcap", &[]);
     assert!(
