@@ -168,6 +168,17 @@ fn parse_value(
     })
 }
 
+/// The first of (field, values, expected) whose count differs from the
+/// file's, as the error's text.
+fn check_dims(fields: &[(&str, usize, usize)]) -> Result<(), String> {
+    match fields.iter().find(|(_, got, want)| got != want) {
+        Some((name, got, want)) => Err(format!(
+            "`{name}` has {got} values, expected {want} (the dimension of the first message)"
+        )),
+        None => Ok(()),
+    }
+}
+
 /// The transitions of one part of the file (a chunk, or a slice of a
 /// batch), read on one thread.
 #[derive(Default)]
@@ -201,17 +212,12 @@ impl Part {
             self.first = raw.index;
             Transitions::new(p.obs.len(), p.action.len())
         });
-        for (name, got, want) in [
+        check_dims(&[
             ("obs", p.obs.len(), t.obs_dim),
             ("action", p.action.len(), t.act_dim),
             ("next_obs", p.next_obs.len(), t.obs_dim),
-        ] {
-            if got != want {
-                return Err(at(format!(
-                    "`{name}` has {got} values, expected {want} (the dimension of the first message)"
-                )));
-            }
-        }
+        ])
+        .map_err(at)?;
         self.keys
             .push(((u64::from(p.episode) << 32) | u64::from(p.step), raw.index));
         let row = Row {
@@ -265,20 +271,16 @@ pub fn read(path: &Path, opts: &ReadOptions, progress: &dyn Progress) -> Result<
                     keys.reserve(expected.get());
                     Transitions::with_capacity(pt.obs_dim, pt.act_dim, expected.get())
                 });
-                for (name, got, want) in [
+                check_dims(&[
                     ("obs", pt.obs_dim, t.obs_dim),
                     ("action", pt.act_dim, t.act_dim),
-                ] {
-                    if got != want {
-                        return Err(Error::input(
-                            path,
-                            format!(
-                                "topic {topic}, message {}: `{name}` has {got} values, expected {want} (the dimension of the first message)",
-                                part.first
-                            ),
-                        ));
-                    }
-                }
+                ])
+                .map_err(|what| {
+                    Error::input(
+                        path,
+                        format!("topic {topic}, message {}: {what}", part.first),
+                    )
+                })?;
                 t.append(pt, 0);
             }
             if let Some(e) = part.error {
