@@ -101,7 +101,9 @@ fn main() {
         inputs: vec![log.clone()],
         ..Default::default()
     };
-    let repeats = 3;
+    // This VM's wall times swing by 2× from run to run (system time spent
+    // on fresh pages), so each side gets several tries and its best counts.
+    let repeats = 5;
     let (mut ours, mut floors, mut py) = (vec![], vec![], vec![]);
     let mut uncompressed = 0;
     for r in 0..repeats {
@@ -112,8 +114,8 @@ fn main() {
         let report = ingest(&spec, &out_rs, &NoProgress).expect("ingest");
         ours.push(start.elapsed().as_secs_f64());
         assert_eq!(report.meta.transitions, n);
-        // Python is slow: two runs are enough to see its best.
-        if r < 2 {
+        // Python is slow: three runs are enough to see its best.
+        if r < 3 {
             py.push(python_ingest(&log, &out_py));
         }
         eprintln!(

@@ -1,15 +1,18 @@
 //! `ingest`: inputs of any supported format into one normalised dataset.
 //!
-//! Plan, then write: every input is read and checked first (so bad input
-//! fails before any output exists), then the concatenation, with episodes
-//! renumbered across inputs, is written in one atomic Parquet write.
+//! The inputs' rows, each input sorted by (episode, step) and its episodes
+//! renumbered after the last input's, go into one Parquet file as they are
+//! read, a temporary file that appears at the output path only when every
+//! input was read without error (so bad input leaves no output, and a
+//! pre-existing output untouched).
 
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use super::schema::{Source, merge_drops};
+use super::mcap_transition::Halt;
+use super::schema::{Episodes, Source, merge_drops};
 use super::{DatasetMeta, DropCounts, Error, Ingested, ReadOptions, Result, Transitions};
 use crate::progress::Progress;
 
@@ -103,11 +106,12 @@ fn detect(path: &Path) -> Result<Format> {
     ))
 }
 
-fn read_one(path: &Path, spec: &IngestSpec, progress: &dyn Progress) -> Result<Ingested> {
-    let format = match spec.format {
-        Format::Auto => detect(path)?,
-        f => f,
-    };
+fn read_one(
+    path: &Path,
+    format: Format,
+    spec: &IngestSpec,
+    progress: &dyn Progress,
+) -> Result<Ingested> {
     match format {
         Format::Mcap => match &spec.mapping {
             Some(mapping) => {
@@ -131,62 +135,149 @@ pub fn sha256_file(path: &Path) -> Result<String> {
     Ok(format!("{:x}", h.finalize()))
 }
 
-/// Reads all inputs and returns the normalised dataset with its metadata and
-/// report, writing nothing.
-pub fn build(
-    spec: &IngestSpec,
-    progress: &dyn Progress,
-) -> Result<(DatasetMeta, Transitions, IngestReport)> {
+/// The dataset being written: the inputs' rows, sorted, each input's
+/// episodes renumbered after the last input's.
+struct Output<'a> {
+    out: &'a Path,
+    /// Made by the first rows, with the path of the input they came from.
+    writer: Option<(super::parquet::Writer, PathBuf)>,
+    episodes: Episodes,
+}
+
+impl Output<'_> {
+    /// Appends `path`'s next rows, sorted, their episodes the source's.
+    fn push(&mut self, path: &Path, mut t: Transitions) -> Result<()> {
+        if t.is_empty() {
+            return Ok(());
+        }
+        let (w, p0) = match &mut self.writer {
+            Some(w) => w,
+            None => self.writer.insert((
+                super::parquet::Writer::create(self.out, t.obs_dim, t.act_dim, true)?,
+                path.to_path_buf(),
+            )),
+        };
+        let (o, a) = w.dims();
+        if (o, a) != (t.obs_dim, t.act_dim) {
+            return Err(Error::input(
+                path,
+                format!(
+                    "obs/action dimensions {}/{} differ from {}/{} of {}",
+                    t.obs_dim,
+                    t.act_dim,
+                    o,
+                    a,
+                    p0.display()
+                ),
+            ));
+        }
+        self.episodes.renumber(&mut t);
+        w.push(t)
+    }
+
+    fn rows(&self) -> u64 {
+        self.writer.as_ref().map_or(0, |(w, _)| w.rows())
+    }
+}
+
+/// Reads all inputs into the dataset at `out` (atomically: it appears only
+/// when every input has been read without error). An MCAP transition log
+/// whose messages come in (episode, step) order is streamed into the file
+/// as it is read; every other input is read whole and sorted. When a log
+/// turns out not to be in order, the whole ingest starts again with that
+/// log read whole (`unsorted`).
+pub fn ingest(spec: &IngestSpec, out: &Path, progress: &dyn Progress) -> Result<IngestReport> {
     if spec.inputs.is_empty() {
         return Err(Error::input(".", "no input files"));
     }
     if spec.mapping.is_some() && !matches!(spec.format, Format::Auto | Format::Mcap) {
         return Err(Error::input(".", "--mapping applies to MCAP inputs only"));
     }
-    let mut all: Option<Transitions> = None;
+    let mut unsorted = vec![false; spec.inputs.len()];
+    loop {
+        match write(spec, out, progress, &unsorted)? {
+            Ok(report) => return Ok(report),
+            Err(i) => {
+                tracing::debug!(
+                    "{}: not in (episode, step) order; read whole and sorted",
+                    spec.inputs[i].display()
+                );
+                unsorted[i] = true;
+            }
+        }
+    }
+}
+
+/// One attempt of [`ingest`]: `Ok(Err(i))` when input `i`, streamed, was
+/// not in order.
+fn write(
+    spec: &IngestSpec,
+    out: &Path,
+    progress: &dyn Progress,
+    unsorted: &[bool],
+) -> Result<Result<IngestReport, usize>> {
+    let mut output = Output {
+        out,
+        writer: None,
+        episodes: Episodes::default(),
+    };
     let mut sources = Vec::new();
     let mut inputs = Vec::new();
     let mut dropped = DropCounts::new();
     let mut env: Option<(String, PathBuf)> = None;
-    let mut first: Option<(PathBuf, usize, usize)> = None;
-    for path in &spec.inputs {
+    for (i, path) in spec.inputs.iter().enumerate() {
         if crate::progress::interrupted() {
             return Err(Error::Interrupted);
         }
         let start = std::time::Instant::now();
-        let got = read_one(path, spec, progress)?;
-        let read = start.elapsed();
-        // The source's hash is read from the file while its rows are sorted.
-        let (t, sha256) = rayon::join(|| got.transitions.normalise(), || sha256_file(path));
-        let sha256 = sha256?;
-        tracing::debug!(
-            "{}: read in {:.3} s, sorted and hashed in {:.3} s",
-            path.display(),
-            read.as_secs_f64(),
-            (start.elapsed() - read).as_secs_f64()
-        );
-        if t.is_empty() {
+        let (rows, episodes) = (output.rows(), output.episodes.count());
+        output.episodes.next_input();
+        let format = match spec.format {
+            Format::Auto => detect(path)?,
+            f => f,
+        };
+        // The source's hash is read from the file while its rows are read
+        // (streamed) or sorted.
+        let (got, sha256) = if format == Format::Mcap && spec.mapping.is_none() && !unsorted[i] {
+            let (got, sha256) = rayon::join(
+                || {
+                    super::mcap_transition::stream(path, &spec.read, progress, |t| {
+                        output.push(path, t)
+                    })
+                },
+                || sha256_file(path),
+            );
+            tracing::debug!(
+                "{}: read and written in {:.3} s",
+                path.display(),
+                start.elapsed().as_secs_f64()
+            );
+            match got {
+                Ok(got) => (got, sha256?),
+                Err(Halt::Unsorted) => return Ok(Err(i)),
+                Err(Halt::Error(e)) => return Err(e),
+            }
+        } else {
+            let mut got = read_one(path, format, spec, progress)?;
+            let read = start.elapsed();
+            let rows = std::mem::take(&mut got.transitions);
+            let (t, sha256) = rayon::join(|| rows.sorted(), || sha256_file(path));
+            let sha256 = sha256?;
+            tracing::debug!(
+                "{}: read in {:.3} s, sorted and hashed in {:.3} s",
+                path.display(),
+                read.as_secs_f64(),
+                (start.elapsed() - read).as_secs_f64()
+            );
+            output.push(path, t)?;
+            (got, sha256)
+        };
+        let transitions = output.rows() - rows;
+        if transitions == 0 {
             return Err(Error::input(
                 path,
                 format!("no transitions left (dropped: {:?})", got.dropped),
             ));
-        }
-        match &first {
-            None => first = Some((path.clone(), t.obs_dim, t.act_dim)),
-            Some((p0, o, a)) if (*o, *a) != (t.obs_dim, t.act_dim) => {
-                return Err(Error::input(
-                    path,
-                    format!(
-                        "obs/action dimensions {}/{} differ from {}/{} of {}",
-                        t.obs_dim,
-                        t.act_dim,
-                        o,
-                        a,
-                        p0.display()
-                    ),
-                ));
-            }
-            Some(_) => {}
         }
         if let Some(e) = &got.env {
             match &env {
@@ -207,55 +298,43 @@ pub fn build(
         inputs.push(InputReport {
             path: path.display().to_string(),
             format: got.format.to_string(),
-            transitions: t.len() as u64,
-            episodes: t.episode_count(),
-            dropped: got.dropped.clone(),
+            transitions,
+            episodes: output.episodes.count() - episodes,
+            dropped: got.dropped,
         });
         sources.push(Source {
             path: path.display().to_string(),
             sha256,
             format: got.format.into(),
         });
-        match &mut all {
-            None => all = Some(t),
-            Some(acc) => {
-                let offset = acc.episode.last().map_or(0, |e| e + 1);
-                acc.append(&t, offset);
-            }
-        }
     }
-    let t = all.expect("at least one input");
+    let Some((writer, _)) = output.writer else {
+        unreachable!("every input adds rows or is an error")
+    };
+    let (obs_dim, act_dim) = writer.dims();
     let meta = DatasetMeta {
-        obs_dim: t.obs_dim,
-        act_dim: t.act_dim,
+        obs_dim,
+        act_dim,
         env: spec.env.clone().or(env.map(|(e, _)| e)),
         source: sources,
-        episodes: t.episode_count(),
-        transitions: t.len() as u64,
+        episodes: output.episodes.count(),
+        transitions: writer.rows(),
         lvrep_version: crate::VERSION.to_string(),
     };
-    let report = IngestReport {
-        out: String::new(),
-        meta: meta.clone(),
-        dropped,
-        inputs,
-    };
-    Ok((meta, t, report))
-}
-
-/// Reads all inputs and writes the dataset to `out` (atomically).
-pub fn ingest(spec: &IngestSpec, out: &Path, progress: &dyn Progress) -> Result<IngestReport> {
-    let (meta, t, mut report) = build(spec, progress)?;
     if crate::progress::interrupted() {
         return Err(Error::Interrupted);
     }
     let start = std::time::Instant::now();
-    super::parquet::write(out, &meta, t)?;
+    writer.finish(&meta)?;
     tracing::debug!(
         "{}: written in {:.3} s",
         out.display(),
         start.elapsed().as_secs_f64()
     );
-    report.out = out.display().to_string();
-    Ok(report)
+    Ok(Ok(IngestReport {
+        out: out.display().to_string(),
+        meta,
+        dropped,
+        inputs,
+    }))
 }

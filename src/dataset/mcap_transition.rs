@@ -240,13 +240,23 @@ impl Part {
     }
 }
 
-/// Reads every transition message of the file.
-pub fn read(path: &Path, opts: &ReadOptions, progress: &dyn Progress) -> Result<Ingested> {
+/// Reads the file's transition messages part by part (in parallel), giving
+/// `sink` each part's rows (dimensions checked against the file's first
+/// message) and (episode << 32 | step, message index) keys, of every
+/// message, kept or dropped, in file order. Returns the drops and the
+/// environment the log names. `expected` gets the summary's message count
+/// where the file has one.
+fn read_parts<E: From<Error> + From<crate::io::Error> + Send>(
+    path: &Path,
+    opts: &ReadOptions,
+    progress: &dyn Progress,
+    expected: impl FnOnce(u64),
+    mut sink: impl FnMut(Transitions, Vec<(u64, u64)>) -> Result<(), E>,
+) -> Result<(DropCounts, Option<String>), E> {
     let topic = opts.topic.as_deref().unwrap_or(DEFAULT_TOPIC);
-    let mut t: Option<Transitions> = None;
+    let mut dims: Option<(usize, usize)> = None;
     let mut dropped = DropCounts::new();
-    let mut keys: Vec<(u64, u64)> = Vec::new();
-    let fold = |part: &mut Part, raw: Raw<'_>| -> Result<()> {
+    let fold = |part: &mut Part, raw: Raw<'_>| -> Result<(), E> {
         if part.error.is_none()
             && let Err(e) = part.add(path, topic, opts, &raw)
         {
@@ -254,45 +264,66 @@ pub fn read(path: &Path, opts: &ReadOptions, progress: &dyn Progress) -> Result<
         }
         Ok(())
     };
-    // The summary's message count, to size the columns once.
-    let expected = std::cell::Cell::new(0usize);
-    let hint = |n: u64| expected.set(usize::try_from(n).unwrap_or(0));
     let stats = read_topics_fold(
         path,
         &[topic],
         progress,
         &Part::default,
         &fold,
-        hint,
+        expected,
         |part| {
-            if let Some(pt) = &part.t {
+            if let Some(pt) = part.t {
                 // The first message of the file fixes the dimensions.
-                let t = t.get_or_insert_with(|| {
-                    keys.reserve(expected.get());
-                    Transitions::with_capacity(pt.obs_dim, pt.act_dim, expected.get())
-                });
-                check_dims(&[
-                    ("obs", pt.obs_dim, t.obs_dim),
-                    ("action", pt.act_dim, t.act_dim),
-                ])
-                .map_err(|what| {
-                    Error::input(
-                        path,
-                        format!("topic {topic}, message {}: {what}", part.first),
-                    )
-                })?;
-                t.append(pt, 0);
+                let (o, a) = *dims.get_or_insert((pt.obs_dim, pt.act_dim));
+                check_dims(&[("obs", pt.obs_dim, o), ("action", pt.act_dim, a)]).map_err(
+                    |what| {
+                        Error::input(
+                            path,
+                            format!("topic {topic}, message {}: {what}", part.first),
+                        )
+                    },
+                )?;
+                if let Some(e) = part.error {
+                    return Err(e.into());
+                }
+                super::schema::merge_drops(&mut dropped, &part.dropped);
+                sink(pt, part.keys)?;
             }
-            if let Some(e) = part.error {
-                return Err(e);
-            }
-            keys.extend_from_slice(&part.keys);
-            super::schema::merge_drops(&mut dropped, &part.dropped);
             Ok(())
         },
     )?;
-    let transitions =
-        t.ok_or_else(|| Error::input(path, format!("topic {topic} has no messages")))?;
+    if dims.is_none() {
+        return Err(Error::input(path, format!("topic {topic} has no messages")).into());
+    }
+    // A log `lvrep collect` (or `lvrep export`) wrote names its environment
+    // in its metadata record; a log without one (or with an unreadable
+    // summary) names none.
+    let env = [
+        super::mcap_log::METADATA_NAME,
+        super::mcap_log::EXPORT_METADATA_NAME,
+    ]
+    .iter()
+    .find_map(|name| stats.metadata.get(*name)?.get("env").cloned());
+    Ok((dropped, env))
+}
+
+/// Reads every transition message of the file.
+pub fn read(path: &Path, opts: &ReadOptions, progress: &dyn Progress) -> Result<Ingested> {
+    let topic = opts.topic.as_deref().unwrap_or(DEFAULT_TOPIC);
+    let mut t: Option<Transitions> = None;
+    let mut keys: Vec<(u64, u64)> = Vec::new();
+    // The summary's message count, to size the columns once.
+    let expected = std::cell::Cell::new(0usize);
+    let hint = |n: u64| expected.set(usize::try_from(n).unwrap_or(0));
+    let (dropped, env) = read_parts::<Error>(path, opts, progress, hint, |pt, part_keys| {
+        let t = t.get_or_insert_with(|| {
+            keys.reserve(expected.get());
+            Transitions::with_capacity(pt.obs_dim, pt.act_dim, expected.get())
+        });
+        t.append(&pt, 0);
+        keys.extend_from_slice(&part_keys);
+        Ok(())
+    })?;
     keys.par_sort_unstable();
     if let Some(w) = keys.windows(2).find(|w| w[0].0 == w[1].0) {
         return Err(Error::input(
@@ -306,17 +337,65 @@ pub fn read(path: &Path, opts: &ReadOptions, progress: &dyn Progress) -> Result<
             ),
         ));
     }
-    // A log `lvrep collect` (or `lvrep export`) wrote names its environment
-    // in its metadata record; a log without one (or with an unreadable
-    // summary) names none.
-    let env = [
-        super::mcap_log::METADATA_NAME,
-        super::mcap_log::EXPORT_METADATA_NAME,
-    ]
-    .iter()
-    .find_map(|name| stats.metadata.get(*name)?.get("env").cloned());
     Ok(Ingested {
-        transitions,
+        transitions: t.unwrap_or_default(),
+        dropped,
+        format: "mcap",
+        env,
+    })
+}
+
+/// Why [`stream`] stopped early.
+#[derive(Debug)]
+pub enum Halt {
+    Error(Error),
+    /// A message's (episode, step) is not after the one before it: the
+    /// file must be read whole and sorted ([`read`]).
+    Unsorted,
+}
+
+impl From<Error> for Halt {
+    fn from(e: Error) -> Self {
+        Halt::Error(e)
+    }
+}
+
+impl From<crate::io::Error> for Halt {
+    fn from(e: crate::io::Error) -> Self {
+        Halt::Error(e.into())
+    }
+}
+
+/// Reads the file's transitions in file order, part by part, into `push`,
+/// while every message's (episode, step) comes after the one before it (as
+/// a log written while the robot ran has them): the rows are then sorted
+/// already, and no whole copy of the file's rows is ever held. Stops with
+/// [`Halt::Unsorted`] at the first message out of that order. The
+/// `Ingested` it returns holds no rows (they went to `push`).
+pub fn stream(
+    path: &Path,
+    opts: &ReadOptions,
+    progress: &dyn Progress,
+    mut push: impl FnMut(Transitions) -> Result<()>,
+) -> Result<Ingested, Halt> {
+    let mut last: Option<u64> = None;
+    let (dropped, env) = read_parts::<Halt>(
+        path,
+        opts,
+        progress,
+        |_| {},
+        |pt, keys| {
+            for &(k, _) in &keys {
+                if last.is_some_and(|l| l >= k) {
+                    return Err(Halt::Unsorted);
+                }
+                last = Some(k);
+            }
+            Ok(push(pt)?)
+        },
+    )?;
+    Ok(Ingested {
+        transitions: Transitions::default(),
         dropped,
         format: "mcap",
         env,
@@ -489,10 +568,109 @@ mod part_tests {
         (path, second)
     }
 
+    /// The error of reading the file, the same whether it is read whole or
+    /// streamed (its messages are in order).
     fn error(path: &Path) -> String {
-        read(path, &ReadOptions::default(), &NoProgress)
+        let opts = ReadOptions::default();
+        let err = read(path, &opts, &NoProgress)
             .expect_err("an error")
-            .to_string()
+            .to_string();
+        match stream(path, &opts, &NoProgress, |_| Ok(())) {
+            Err(Halt::Error(e)) => assert_eq!(e.to_string(), err),
+            other => panic!("streamed: {other:?}, read: {err}"),
+        }
+        err
+    }
+
+    fn streamed(path: &Path) -> Result<(Transitions, usize), Halt> {
+        let mut all = Transitions::new(40, 1);
+        let mut parts = 0;
+        stream(path, &ReadOptions::default(), &NoProgress, |t| {
+            all.append(&t, 0);
+            parts += 1;
+            Ok(())
+        })?;
+        Ok((all, parts))
+    }
+
+    /// A log in (episode, step) order streams, part by part, the rows a
+    /// whole read gives; one message out of order (a swap, a repeat) stops
+    /// the stream, and only the whole read says what is wrong.
+    #[test]
+    fn an_ordered_log_streams_and_a_disordered_one_halts() {
+        let dir = tempfile::tempdir().unwrap();
+        let (path, _) = log(dir.path(), 8000, &[]);
+        let whole = read(&path, &ReadOptions::default(), &NoProgress).unwrap();
+        let (rows, parts) = streamed(&path).unwrap();
+        assert!(parts >= 2, "{parts} parts");
+        assert_eq!(rows, whole.transitions);
+
+        let (swapped, _) = log(
+            dir.path(),
+            8000,
+            &[(5000, message(7000, 40)), (7000, message(5000, 40))],
+        );
+        assert!(matches!(streamed(&swapped), Err(Halt::Unsorted)));
+        let sorted = read(&swapped, &ReadOptions::default(), &NoProgress).unwrap();
+        assert_eq!(sorted.transitions.sorted().step, whole.transitions.step);
+
+        let (repeated, _) = log(dir.path(), 8000, &[(6000, message(3, 40))]);
+        assert!(matches!(streamed(&repeated), Err(Halt::Unsorted)));
+        let err = read(&repeated, &ReadOptions::default(), &NoProgress).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("message 6000: episode 0 step 3 appears twice"),
+            "{err}"
+        );
+    }
+
+    /// `ingest` streams an ordered log, and starts again, reading the log
+    /// whole, at one found out of order after most of it was streamed: the
+    /// dataset is the same as from two ordered logs. A bad second log
+    /// leaves no output (a previous one untouched) and no temporary file.
+    #[test]
+    fn ingest_streams_in_order_starts_again_when_not_and_leaves_nothing_on_error() {
+        use crate::dataset::ingest::{IngestSpec, ingest};
+        let dir = tempfile::tempdir().unwrap();
+        let (ordered, _) = log(dir.path(), 8000, &[]);
+        let (swapped, _) = log(
+            dir.path(),
+            8000,
+            &[(7000, message(7900, 40)), (7900, message(7000, 40))],
+        );
+        let (bad, _) = log(dir.path(), 8000, &[(7500, "{".into())]);
+        let out = dir.path().join("out");
+        std::fs::create_dir(&out).unwrap();
+        let run = |inputs: &[&Path], name: &str| {
+            let spec = IngestSpec {
+                inputs: inputs.iter().map(|p| p.to_path_buf()).collect(),
+                ..Default::default()
+            };
+            let path = out.join(name);
+            ingest(&spec, &path, &NoProgress).map(|r| (r, path))
+        };
+        let (a, pa) = run(&[&ordered, &ordered], "a.parquet").unwrap();
+        let (b, pb) = run(&[&ordered, &swapped], "b.parquet").unwrap();
+        assert_eq!((a.meta.transitions, a.meta.episodes), (16000, 2));
+        assert_eq!((b.meta.transitions, b.meta.episodes), (16000, 2));
+        // The same rows; only the swapped messages' log times moved with them.
+        let load = |p: &Path| {
+            let mut t = crate::dataset::parquet::load(p).unwrap().1;
+            t.timestamp_ns.clear();
+            t
+        };
+        assert!(load(&pa) == load(&pb), "the same rows");
+
+        std::fs::write(out.join("c.parquet"), b"before").unwrap();
+        let err = run(&[&ordered, &bad], "c.parquet").unwrap_err().to_string();
+        assert!(err.contains("message 7500"), "{err}");
+        assert_eq!(std::fs::read(out.join("c.parquet")).unwrap(), b"before");
+        let mut left: Vec<_> = std::fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        left.sort();
+        assert_eq!(left, ["a.parquet", "b.parquet", "c.parquet"]);
     }
 
     /// Chunks are read in parallel, each into its own part; the error is

@@ -120,6 +120,43 @@ pub struct Transitions {
     pub timestamp_ns: Vec<Option<i64>>,
 }
 
+/// Dense episode numbers for sorted rows that arrive in pieces: each run
+/// of equal source episode numbers becomes the next number from 0, and so
+/// does the first run of every input ([`Episodes::next_input`]), whatever
+/// its source number.
+#[derive(Debug, Default)]
+pub struct Episodes {
+    current: Option<u32>,
+    source: Option<u32>,
+}
+
+impl Episodes {
+    /// The rows after this are another input's: their episodes are new.
+    pub fn next_input(&mut self) {
+        self.source = None;
+    }
+
+    /// Renumbers `t`'s episodes (its rows follow the ones renumbered before).
+    pub fn renumber(&mut self, t: &mut Transitions) {
+        let (mut current, mut source) = (self.current, self.source);
+        for e in &mut t.episode {
+            let dense = match current {
+                Some(c) if source == Some(*e) => c,
+                Some(c) => c + 1,
+                None => 0,
+            };
+            (current, source) = (Some(dense), Some(*e));
+            *e = dense;
+        }
+        (self.current, self.source) = (current, source);
+    }
+
+    /// Episodes numbered so far.
+    pub fn count(&self) -> u64 {
+        self.current.map_or(0, |c| u64::from(c) + 1)
+    }
+}
+
 /// Rows `perm` of a column of `dim` values a row, in that order (in
 /// parallel: the copy is memory-bound and a dataset may be large).
 fn gather<T: Copy + Default + Send + Sync>(src: &[T], dim: usize, perm: &[usize]) -> Vec<T> {
@@ -252,6 +289,14 @@ impl Transitions {
     /// nor truncated (its episode's true end was dropped, or the log ended),
     /// it becomes truncated, since the dataset's episode ends there.
     pub fn normalise(self) -> Transitions {
+        let mut t = self.sorted();
+        Episodes::default().renumber(&mut t);
+        t.flag_episode_ends(None);
+        t
+    }
+
+    /// The rows sorted by (episode, step), rows of equal keys in their order.
+    pub fn sorted(self) -> Transitions {
         // (episode, step, row) is unique, so the unstable sort orders rows
         // of equal (episode, step) by their position, as a stable sort would.
         let mut keys: Vec<(u64, usize)> = (0..self.len())
@@ -264,21 +309,46 @@ impl Transitions {
             .collect();
         keys.par_sort_unstable();
         let perm: Vec<usize> = keys.into_iter().map(|(_, i)| i).collect();
-        let sorted = perm.windows(2).all(|w| w[0] < w[1]);
-        let mut t = if sorted { self } else { self.permuted(&perm) };
-        let n = t.len();
-        let mut dense = 0u32;
+        if perm.windows(2).all(|w| w[0] < w[1]) {
+            self
+        } else {
+            self.permuted(&perm)
+        }
+    }
+
+    /// Flags the last row of each episode that is neither terminated nor
+    /// truncated as truncated; `next` is the episode of the row after the
+    /// last one (`None`: the dataset ends there).
+    pub fn flag_episode_ends(&mut self, next: Option<u32>) {
+        let n = self.len();
         for i in 0..n {
-            let last_of_episode = i + 1 == n || t.episode[i + 1] != t.episode[i];
-            t.episode[i] = dense;
-            if last_of_episode {
-                if !t.terminated[i] && !t.truncated[i] {
-                    t.truncated[i] = true;
-                }
-                dense += 1;
+            let after = if i + 1 < n {
+                Some(self.episode[i + 1])
+            } else {
+                next
+            };
+            if after != Some(self.episode[i]) && !self.terminated[i] {
+                self.truncated[i] = true;
             }
         }
-        t
+    }
+
+    /// Moves rows `at..` into a new dataset (a copy of those rows only).
+    pub fn split_off(&mut self, at: usize) -> Transitions {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        Transitions {
+            obs_dim: o,
+            act_dim: a,
+            episode: self.episode.split_off(at),
+            step: self.step.split_off(at),
+            obs: self.obs.split_off(at * o),
+            action: self.action.split_off(at * a),
+            reward: self.reward.split_off(at),
+            next_obs: self.next_obs.split_off(at * o),
+            terminated: self.terminated.split_off(at),
+            truncated: self.truncated.split_off(at),
+            timestamp_ns: self.timestamp_ns.split_off(at),
+        }
     }
 
     /// The Arrow record batch of rows `start..end` (a copy).
@@ -440,6 +510,25 @@ mod tests {
         assert_eq!(n.terminated, vec![false, false, false, true]);
         // Episode 4's last kept row had no flag: the dataset's episode ends there.
         assert_eq!(n.truncated, vec![false, true, false, false]);
+    }
+
+    /// Renumbering in pieces is renumbering at once, and another input's
+    /// first episode is new even when its source number is the last one's.
+    #[test]
+    fn episodes_are_renumbered_across_pieces_and_inputs() {
+        let mut ep = Episodes::default();
+        let mut a = build(&[row(5, 0, 1.0, false), row(5, 1, 1.0, false)]);
+        let mut b = build(&[row(5, 2, 1.0, false), row(8, 0, 1.0, false)]);
+        let mut c = build(&[row(8, 0, 1.0, false), row(2, 0, 1.0, false)]);
+        ep.renumber(&mut a);
+        ep.renumber(&mut b);
+        ep.next_input();
+        ep.renumber(&mut c);
+        assert_eq!(
+            (a.episode, b.episode, c.episode),
+            (vec![0, 0], vec![0, 1], vec![2, 3])
+        );
+        assert_eq!(ep.count(), 4);
     }
 
     #[test]

@@ -8,12 +8,15 @@ use std::path::Path;
 
 use arrow::array::RecordBatch;
 use arrow::datatypes::SchemaRef;
-use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use parquet::arrow::arrow_writer::compute_leaves;
+use parquet::arrow::arrow_writer::{
+    ArrowRowGroupWriterFactory, ArrowWriterOptions, compute_leaves,
+};
+use parquet::arrow::{ARROW_SCHEMA_META_KEY, ArrowWriter, encode_arrow_schema};
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
+use parquet::file::writer::SerializedFileWriter;
 use rayon::prelude::*;
 
 use super::{Error, Result};
@@ -36,64 +39,91 @@ pub fn sniff(path: &Path) -> bool {
 }
 
 /// Writes `batches` to `path` with zstd compression and the given key-value
-/// metadata. The file appears at `path` only once it is complete; on any
-/// error (including one from `batches`) the temporary file is removed and a
-/// pre-existing `path` is left untouched.
+/// metadata, one row group a batch. The file appears at `path` only once it
+/// is complete; on any error (including one from `batches`) the temporary
+/// file is removed and a pre-existing `path` is left untouched.
 pub fn write<E: From<Error>>(
     path: &Path,
     schema: SchemaRef,
     metadata: &[(&str, String)],
     batches: impl IntoIterator<Item = Result<RecordBatch, E>>,
 ) -> Result<(), E> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let tmp = tempfile::Builder::new()
-        .prefix(".lvrep-tmp-")
-        .suffix(".parquet")
-        .permissions(super::world_readable())
-        .tempfile_in(dir)
-        .map_err(|e| Error::io(dir, e))?;
-    let props = WriterProperties::builder()
-        // Level 1, as Arrow C++ (pyarrow) defaults to: most of the gain for
-        // a fraction of the time.
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(1).map_err(|e| {
-            Error::Parquet {
-                path: path.to_path_buf(),
-                source: e,
-            }
-        })?))
-        // Floats rarely repeat: dictionary pages would only be built and
-        // thrown away.
-        .set_dictionary_enabled(false)
-        .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
-        .set_key_value_metadata(Some(
-            metadata
-                .iter()
-                .map(|(k, v)| KeyValue::new(k.to_string(), v.clone()))
-                .collect(),
-        ))
-        .build();
-    let pq = |source| Error::Parquet {
-        path: path.to_path_buf(),
-        source,
-    };
-    let file = tmp.reopen().map_err(|e| Error::io(tmp.path(), e))?;
-    // The Arrow writer sets up the file (schema, metadata with the encoded
-    // Arrow schema); the row groups are then encoded column by column in
-    // parallel, which is where writing spends its time.
-    let (mut writer, factory) = ArrowWriter::try_new(file, schema.clone(), Some(props))
-        .and_then(|w| w.into_serialized_writer())
-        .map_err(pq)?;
-    for (index, batch) in batches.into_iter().enumerate() {
-        let batch = batch?;
+    let mut w = Writer::create(path, schema)?;
+    for batch in batches {
+        w.write(&batch?)?;
+    }
+    Ok(w.finish(metadata)?)
+}
+
+/// A Parquet file being written row group by row group, into a temporary
+/// file in the target directory that [`Writer::finish`] syncs and renames
+/// to its path; dropped unfinished (an error, an interrupt), it removes the
+/// temporary file and leaves the path as it was.
+pub struct Writer {
+    path: std::path::PathBuf,
+    schema: SchemaRef,
+    tmp: tempfile::NamedTempFile,
+    writer: SerializedFileWriter<File>,
+    factory: ArrowRowGroupWriterFactory,
+    row_groups: usize,
+}
+
+impl Writer {
+    pub fn create(path: &Path, schema: SchemaRef) -> Result<Writer> {
+        let dir = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        let tmp = tempfile::Builder::new()
+            .prefix(".lvrep-tmp-")
+            .suffix(".parquet")
+            .permissions(super::world_readable())
+            .tempfile_in(dir)
+            .map_err(|e| Error::io(dir, e))?;
+        let props = WriterProperties::builder()
+            // Level 1, as Arrow C++ (pyarrow) defaults to: most of the gain
+            // for a fraction of the time.
+            .set_compression(Compression::ZSTD(
+                ZstdLevel::try_new(1).map_err(|e| parquet_error(path, e))?,
+            ))
+            // Floats rarely repeat: dictionary pages would only be built and
+            // thrown away.
+            .set_dictionary_enabled(false)
+            .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
+            .build();
+        let file = tmp.reopen().map_err(|e| Error::io(tmp.path(), e))?;
+        // The Arrow writer sets up the file; its encoded Arrow schema is left
+        // to `finish`, so it follows the caller's metadata, which is only
+        // known at the end.
+        let options = ArrowWriterOptions::new()
+            .with_properties(props)
+            .with_skip_arrow_metadata(true);
+        let (writer, factory) = ArrowWriter::try_new_with_options(file, schema.clone(), options)
+            .and_then(|w| w.into_serialized_writer())
+            .map_err(|e| parquet_error(path, e))?;
+        Ok(Writer {
+            path: path.to_path_buf(),
+            schema,
+            tmp,
+            writer,
+            factory,
+            row_groups: 0,
+        })
+    }
+
+    /// Writes `batch` as one row group, its columns encoded in parallel
+    /// (where writing spends its time).
+    pub fn write(&mut self, batch: &RecordBatch) -> Result<()> {
+        let pq = |e| parquet_error(&self.path, e);
         let mut leaves = Vec::new();
-        for (field, array) in schema.fields().iter().zip(batch.columns()) {
+        for (field, array) in self.schema.fields().iter().zip(batch.columns()) {
             leaves.extend(compute_leaves(field, array).map_err(pq)?);
         }
-        let columns = factory.create_column_writers(index).map_err(pq)?;
+        let columns = self
+            .factory
+            .create_column_writers(self.row_groups)
+            .map_err(pq)?;
         let chunks = columns
             .into_par_iter()
             .zip(leaves.into_par_iter())
@@ -103,16 +133,45 @@ pub fn write<E: From<Error>>(
             })
             .collect::<Result<Vec<_>, _>>()
             .map_err(pq)?;
-        let mut row_group = writer.next_row_group().map_err(pq)?;
+        let mut row_group = self.writer.next_row_group().map_err(pq)?;
         for chunk in chunks {
             chunk.append_to_row_group(&mut row_group).map_err(pq)?;
         }
         row_group.close().map_err(pq)?;
+        self.row_groups += 1;
+        Ok(())
     }
-    let file = writer.into_inner().map_err(pq)?;
-    file.sync_all().map_err(|e| Error::io(tmp.path(), e))?;
-    tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
-    Ok(())
+
+    /// Writes the footer with `metadata` (then the encoded Arrow schema, as
+    /// the Arrow writer places it), syncs the file and moves it to its path.
+    pub fn finish(mut self, metadata: &[(&str, String)]) -> Result<()> {
+        for (k, v) in metadata {
+            self.writer
+                .append_key_value_metadata(KeyValue::new(k.to_string(), v.clone()));
+        }
+        // As the Arrow writer encodes it (which would first normalise
+        // run-end-encoded and nested dictionary types: none are written here).
+        self.writer.append_key_value_metadata(KeyValue::new(
+            ARROW_SCHEMA_META_KEY.to_string(),
+            encode_arrow_schema(&self.schema),
+        ));
+        let file = self
+            .writer
+            .into_inner()
+            .map_err(|e| parquet_error(&self.path, e))?;
+        file.sync_all().map_err(|e| Error::io(self.tmp.path(), e))?;
+        self.tmp
+            .persist(&self.path)
+            .map_err(|e| Error::io(&self.path, e.error))?;
+        Ok(())
+    }
+}
+
+fn parquet_error(path: &Path, source: parquet::errors::ParquetError) -> Error {
+    Error::Parquet {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 /// A Parquet file opened for reading: its schema, key-value metadata and
