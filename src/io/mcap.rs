@@ -547,21 +547,38 @@ fn read_chunks<A: Send, E: From<Error> + Send>(
         Ok((out, read))
     };
     let (n, window) = (plan.chunks.len(), 4 * rayon::current_num_threads().max(1));
-    for start in (0..n).step_by(window) {
-        if interrupted() {
-            return Err(Error::Decode("interrupted".into()).into());
-        }
-        let decoded: Vec<Result<(A, u64), E>> = (start..(start + window).min(n))
-            .into_par_iter()
-            .map(chunk)
-            .collect();
+    let mut sink_all = |decoded: Vec<Result<(A, u64), E>>| -> Result<(), E> {
         for d in decoded {
             let (out, read) = d?;
             task.inc(read);
             sink(out)?;
         }
+        Ok(())
+    };
+    // A window of chunks is decoded while the one before it goes to the
+    // sink (which may itself be heavy: an encoded row group), so the sink's
+    // sequential part does not leave the other threads idle. Its errors
+    // come first: they are earlier in the file.
+    let mut ready = Vec::new();
+    for start in (0..n).step_by(window) {
+        if interrupted() {
+            return Err(Error::Decode("interrupted".into()).into());
+        }
+        let mut decoded = Vec::new();
+        // In place: the sink runs on this thread (it need not be `Send`).
+        let sunk = rayon::in_place_scope(|s| {
+            s.spawn(|_| {
+                decoded = (start..(start + window).min(n))
+                    .into_par_iter()
+                    .map(chunk)
+                    .collect();
+            });
+            sink_all(std::mem::take(&mut ready))
+        });
+        sunk?;
+        ready = decoded;
     }
-    Ok(())
+    sink_all(ready)
 }
 
 /// Reads the file in order: one thread reads it and decompresses its
