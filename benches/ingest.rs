@@ -101,8 +101,9 @@ fn main() {
         inputs: vec![log.clone()],
         ..Default::default()
     };
-    // This VM's wall times swing by 2× from run to run (system time spent
-    // on fresh pages), so each side gets several tries and its best counts.
+    // This VM's wall times swing by 2× within minutes (the host's load),
+    // so each side gets several tries, its best counts, and the three are
+    // also compared try by try (each try runs them back to back).
     let repeats = 5;
     let (mut ours, mut floors, mut py) = (vec![], vec![], vec![]);
     let mut uncompressed = 0;
@@ -114,18 +115,19 @@ fn main() {
         let report = ingest(&spec, &out_rs, &NoProgress).expect("ingest");
         ours.push(start.elapsed().as_secs_f64());
         assert_eq!(report.meta.transitions, n);
-        // Python is slow: three runs are enough to see its best.
-        if r < 3 {
-            py.push(python_ingest(&log, &out_py));
-        }
+        py.push(python_ingest(&log, &out_py));
         eprintln!(
-            "repeat {r}: ours {:.3}s floor {:.3}s python {:?}",
-            ours[r],
-            floors[r],
-            py.last()
+            "repeat {r}: ours {:.3}s floor {:.3}s python {:.3}s",
+            ours[r], floors[r], py[r]
         );
     }
     let (o, f, p) = (best(&ours), best(&floors), best(&py));
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let paired =
+        |num: &[f64], den: &[f64]| median(num.iter().zip(den).map(|(a, b)| a / b).collect());
     let result = serde_json::json!({
         "bench": "ingest",
         "what": "MCAP (JSON transitions, zstd chunks, obs 17, action 6) -> zstd Parquet, sorted by (episode, step)",
@@ -138,6 +140,7 @@ fn main() {
         "transitions_per_second": {"ours": n as f64 / o, "python": n as f64 / p},
         "speedup_vs_python": p / o,
         "ratio_to_floor": o / f,
+        "median_of_tries": {"speedup_vs_python": paired(&py, &ours), "ratio_to_floor": paired(&ours, &floors)},
         "aims": {"speedup_vs_python": ">= 10", "ratio_to_floor": "<= 3"},
         "lvrep_version": lvrep::VERSION,
     });
