@@ -42,18 +42,7 @@ impl McapWriter {
     /// Starts a file that will appear at `path`; `library` goes into the
     /// MCAP header (`lvrep 0.1.0`).
     pub fn create(path: &Path, library: &str) -> Result<McapWriter> {
-        let dir = match path.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p,
-            _ => Path::new("."),
-        };
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-        let tmp = tempfile::Builder::new()
-            .prefix(".lvrep-tmp-")
-            .suffix(".mcap")
-            // 0666 before the umask, as any new file (not a temp file's 0600).
-            .permissions(super::world_readable())
-            .tempfile_in(dir)
-            .map_err(|e| Error::io(dir, e))?;
+        let tmp = super::temp_file_beside(path, ".mcap").map_err(|(p, e)| Error::io(&p, e))?;
         let (file, tmp) = tmp.into_parts();
         let opts = WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))

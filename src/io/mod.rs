@@ -97,10 +97,7 @@ pub fn create_dir_atomic(
     dir: &Path,
     files: &[(&str, &[u8])],
 ) -> std::result::Result<(), (PathBuf, std::io::Error)> {
-    let parent = match dir.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
+    let parent = parent_dir(dir);
     let at = |p: &Path| {
         let p = p.to_path_buf();
         move |e| (p, e)
@@ -122,6 +119,32 @@ pub fn create_dir_atomic(
     })
 }
 
+/// The directory `path` is in (`.` for a bare file name).
+fn parent_dir(path: &Path) -> &Path {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    }
+}
+
+/// A new temporary file (mode 0666 before the umask) in the directory of
+/// `path`, made if missing, to be renamed to `path` once complete; dropped,
+/// it removes itself. The error names the directory.
+pub fn temp_file_beside(
+    path: &Path,
+    suffix: &str,
+) -> std::result::Result<tempfile::NamedTempFile, (PathBuf, std::io::Error)> {
+    let dir = parent_dir(path);
+    let at = |e| (dir.to_path_buf(), e);
+    std::fs::create_dir_all(dir).map_err(at)?;
+    tempfile::Builder::new()
+        .prefix(".lvrep-tmp-")
+        .suffix(suffix)
+        .permissions(world_readable())
+        .tempfile_in(dir)
+        .map_err(at)
+}
+
 /// Writes `bytes` to `path` through a temporary file in the same directory
 /// (mode 0666 before the umask, fsynced, then renamed), so a reader sees
 /// the old file or the new one, never a mix. The error names the path that
@@ -131,19 +154,11 @@ pub fn write_atomic(
     bytes: &[u8],
 ) -> std::result::Result<(), (PathBuf, std::io::Error)> {
     use std::io::Write;
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
     let at = |p: &Path| {
         let p = p.to_path_buf();
         move |e| (p, e)
     };
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".lvrep-tmp-")
-        .permissions(world_readable())
-        .tempfile_in(dir)
-        .map_err(at(dir))?;
+    let mut tmp = temp_file_beside(path, "")?;
     tmp.write_all(bytes).map_err(at(tmp.path()))?;
     tmp.as_file().sync_all().map_err(at(tmp.path()))?;
     tmp.persist(path)

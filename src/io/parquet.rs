@@ -70,17 +70,7 @@ pub struct Writer {
 
 impl Writer {
     pub fn create(path: &Path, schema: SchemaRef) -> Result<Writer> {
-        let dir = match path.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p,
-            _ => Path::new("."),
-        };
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-        let tmp = tempfile::Builder::new()
-            .prefix(".lvrep-tmp-")
-            .suffix(".parquet")
-            .permissions(super::world_readable())
-            .tempfile_in(dir)
-            .map_err(|e| Error::io(dir, e))?;
+        let tmp = super::temp_file_beside(path, ".parquet").map_err(|(p, e)| Error::io(&p, e))?;
         let props = WriterProperties::builder()
             // Level 1, as Arrow C++ (pyarrow) defaults to: most of the gain
             // for a fraction of the time.
