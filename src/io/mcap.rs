@@ -412,6 +412,146 @@ pub fn read_topics_fold<A: Send, E: From<Error> + Send>(
     })
 }
 
+/// A thread's buffer for the chunk it decompresses and its zstd context,
+/// reused from chunk to chunk (fresh memory per chunk is what costs).
+#[derive(Default)]
+struct ChunkBuf {
+    bytes: Vec<u8>,
+    zstd: Option<zstd::bulk::Decompressor<'static>>,
+}
+
+thread_local! {
+    static CHUNK: std::cell::RefCell<ChunkBuf> = std::cell::RefCell::default();
+}
+
+/// A zstd or uncompressed chunk's records, decompressed in one call into
+/// `buf` and checked against the chunk's CRC; `None` for another
+/// compression (lz4), which the crate's streaming reader then reads.
+fn chunk_records<'a>(
+    bytes: &'a [u8],
+    index: &mcap::records::ChunkIndex,
+    buf: &'a mut ChunkBuf,
+) -> Result<Option<&'a [u8]>, mcap::McapError> {
+    let start = usize::try_from(index.chunk_start_offset).map_err(|_| mcap::McapError::BadIndex)?;
+    let end = start
+        .checked_add(usize::try_from(index.chunk_length).map_err(|_| mcap::McapError::BadIndex)?)
+        .filter(|&e| e <= bytes.len() && start + 9 <= e)
+        .ok_or(mcap::McapError::BadIndex)?;
+    // Opcode and record length, then the chunk record.
+    let (header, data) =
+        match mcap::read::parse_record(mcap::records::op::CHUNK, &bytes[start + 9..end])? {
+            mcap::records::Record::Chunk { header, data } => (header, data),
+            _ => return Err(mcap::McapError::BadIndex),
+        };
+    let size = usize::try_from(header.uncompressed_size).map_err(|_| mcap::McapError::BadIndex)?;
+    let records: &[u8] = match header.compression.as_str() {
+        "zstd" => {
+            let failed = |e: std::io::Error| mcap::McapError::DecompressionError(e.to_string());
+            let zstd = match &mut buf.zstd {
+                Some(z) => z,
+                None => buf
+                    .zstd
+                    .insert(zstd::bulk::Decompressor::new().map_err(failed)?),
+            };
+            buf.bytes.clear();
+            buf.bytes.reserve(size);
+            let n = zstd
+                .decompress_to_buffer(&data, &mut buf.bytes)
+                .map_err(failed)?;
+            if n != size {
+                return Err(mcap::McapError::DecompressionError(format!(
+                    "{n} bytes, the chunk says {size}"
+                )));
+            }
+            &buf.bytes
+        }
+        "" => match data {
+            std::borrow::Cow::Borrowed(d) => d,
+            std::borrow::Cow::Owned(_) => return Ok(None),
+        },
+        _ => return Ok(None),
+    };
+    if header.uncompressed_crc != 0 {
+        let crc = crc32fast::hash(records);
+        if crc != header.uncompressed_crc {
+            return Err(mcap::McapError::BadChunkCrc {
+                saved: header.uncompressed_crc,
+                calculated: crc,
+            });
+        }
+    }
+    Ok(Some(records))
+}
+
+/// One message of a chunk, borrowed from the chunk's records.
+struct ChunkMessage<'a> {
+    channel_id: u16,
+    log_time: u64,
+    data: &'a [u8],
+}
+
+/// The chunk reader's error: the file's, or the caller's.
+enum ChunkError<E> {
+    Mcap(mcap::McapError),
+    Caller(E),
+}
+
+impl<E> ChunkError<E> {
+    fn map_mcap(self, f: impl FnOnce(mcap::McapError) -> Error) -> E
+    where
+        E: From<Error>,
+    {
+        match self {
+            ChunkError::Mcap(e) => f(e).into(),
+            ChunkError::Caller(e) => e,
+        }
+    }
+}
+
+/// Every message record of a chunk's records (each an opcode, a
+/// little-endian u64 length and the body), in order; other records are
+/// skipped. A message of a channel the summary does not know is an error,
+/// as the crate's reader makes it.
+fn for_each_message<E>(
+    mut records: &[u8],
+    summary: &mcap::Summary,
+    mut f: impl FnMut(ChunkMessage<'_>) -> Result<(), E>,
+) -> Result<(), ChunkError<E>> {
+    use mcap::records::{Record, op};
+    let truncated = || ChunkError::Mcap(mcap::McapError::UnexpectedEoc);
+    while !records.is_empty() {
+        let (&opcode, rest) = records.split_first().ok_or_else(truncated)?;
+        let (len, rest) = rest.split_first_chunk::<8>().ok_or_else(truncated)?;
+        let len = usize::try_from(u64::from_le_bytes(*len)).map_err(|_| truncated())?;
+        if rest.len() < len {
+            return Err(truncated());
+        }
+        let (body, rest) = rest.split_at(len);
+        records = rest;
+        if opcode != op::MESSAGE {
+            continue;
+        }
+        let Record::Message { header, data } =
+            mcap::read::parse_record(opcode, body).map_err(ChunkError::Mcap)?
+        else {
+            continue;
+        };
+        if !summary.channels.contains_key(&header.channel_id) {
+            return Err(ChunkError::Mcap(mcap::McapError::UnknownChannel(
+                header.sequence,
+                header.channel_id,
+            )));
+        }
+        f(ChunkMessage {
+            channel_id: header.channel_id,
+            log_time: header.log_time,
+            data: &data,
+        })
+        .map_err(ChunkError::Caller)?;
+    }
+    Ok(())
+}
+
 /// How an indexed file is read chunk by chunk in parallel: possible when
 /// the summary indexes every chunk with its message indexes and those
 /// account for every message of the file (so none lies outside a chunk),
@@ -517,21 +657,37 @@ fn read_chunks<A: Send, E: From<Error> + Send>(
         let bad = |e: mcap::McapError| Error::invalid(path, format!("chunk at byte {at}: {e}"));
         let mut next = first.clone();
         let (mut out, mut read) = (new(), 0u64);
-        for msg in plan.summary.stream_chunk(bytes, index).map_err(bad)? {
-            let msg = msg.map_err(bad)?;
+        let mut add = |channel: u16, log_time: u64, data: &[u8]| -> Result<(), E> {
             read += 1;
-            if let Some((t, decoder)) = plan.channels.get(&msg.channel.id) {
+            if let Some((t, decoder)) = plan.channels.get(&channel) {
                 fold(
                     &mut out,
                     Raw {
                         topic: *t,
-                        log_time: msg.log_time,
+                        log_time,
                         index: next[*t],
-                        data: &msg.data,
+                        data,
                         decoder,
                     },
                 )?;
                 next[*t] += 1;
+            }
+            Ok(())
+        };
+        let whole = CHUNK.with_borrow_mut(|buf| -> Result<bool, E> {
+            let Some(records) = chunk_records(bytes, index, buf).map_err(bad)? else {
+                return Ok(false);
+            };
+            for_each_message(records, plan.summary, |m| {
+                add(m.channel_id, m.log_time, m.data)
+            })
+            .map_err(|e| e.map_mcap(bad))?;
+            Ok(true)
+        })?;
+        if !whole {
+            for msg in plan.summary.stream_chunk(bytes, index).map_err(bad)? {
+                let msg = msg.map_err(bad)?;
+                add(msg.channel.id, msg.log_time, &msg.data)?;
             }
         }
         // The next chunk's first indexes came from this chunk's message
