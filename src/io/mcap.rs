@@ -870,4 +870,37 @@ mod tests {
         assert_eq!(parallel.len(), 4000);
         assert_eq!(parallel, linear);
     }
+
+    /// A chunk whose compressed bytes or saved CRC were damaged is an error
+    /// naming the chunk, never rows read from it.
+    #[test]
+    fn a_damaged_chunk_is_an_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("log.mcap");
+        let mut w = McapWriter::create(&path, "test").unwrap();
+        let ch = w.add_channel("/a", "json", None).unwrap();
+        for i in 0..3000u32 {
+            let msg = format!(r#"{{"i":{i},"pad":"{}"}}"#, "y".repeat(i as usize % 700));
+            w.write(ch, i, 1000 + u64::from(i), msg.as_bytes()).unwrap();
+        }
+        w.finish().unwrap();
+        let good = std::fs::read(&path).unwrap();
+        let summary = mcap::Summary::read(&good).unwrap().unwrap();
+        let chunk = summary.chunk_indexes[1].clone();
+        let at = chunk.chunk_start_offset as usize;
+        // The saved CRC follows the opcode, the length and three u64s.
+        for (offset, what) in [
+            (at + 9 + 24, "crc"),
+            (at + chunk.chunk_length as usize / 2, ""),
+        ] {
+            let mut bad = good.clone();
+            bad[offset] ^= 0x5a;
+            std::fs::write(&path, &bad).unwrap();
+            let err = read_topics(&path, &["/a"], &NoProgress, |_| Ok::<_, Error>(()))
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(&format!("chunk at byte {at}:")), "{err}");
+            assert!(err.to_lowercase().contains(what), "{err}");
+        }
+    }
 }
