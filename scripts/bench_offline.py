@@ -11,10 +11,12 @@ gymnasium 1.4.0 (lvrep's environments are bit-identical to it).
 
 Every run (algorithm, dataset, seed) is cached as
 reports/benchmarks/runs/<algo>/<dataset>/seed-<seed>.json (committed, so the
-table fills across sittings); a run whose file holds the same settings is not
-run again. The report, reports/benchmarks/offline.md, gives the D4RL
-normalised score (mean ± std over seeds) of the last policy per dataset and
-algorithm, the average row, the wall time per run, and learning curves
+table fills across sittings); a run whose file holds the same settings and
+the same dataset (its SHA-256) is not run again, and the table leaves out
+runs on another version of their dataset. The report,
+reports/benchmarks/offline.md, gives the D4RL normalised score (mean ± std
+over seeds) of the last policy per dataset and algorithm, the average row,
+the wall time per run, and learning curves
 (reports/benchmarks/curves/<dataset>.svg, matplotlib).
 
 Peer settings: d3rlpy 2.8.1's algorithms with the hyperparameters of its
@@ -29,6 +31,7 @@ the paper) at ℓ = 16 (LVREP_PIPELINES).
 """
 
 import argparse
+import hashlib
 import json
 import os
 import subprocess
@@ -50,6 +53,11 @@ REFS = {"halfcheetah": (-280.178953, 12135.0), "hopper": (-20.272305, 3234.3),
 def score(env, ret):
     lo, hi = REFS[env.split("-")[0].lower()]
     return 100.0 * (ret - lo) / (hi - lo)
+
+
+def dataset_sha256(name):
+    """The dataset file's SHA-256: a run is only reused on the same data."""
+    return hashlib.sha256((ROOT / "datasets" / f"{name}.parquet").read_bytes()).hexdigest()
 
 
 def load(name):
@@ -205,9 +213,15 @@ def run_lvrep(algo, dataset, seed, a):
 def table(a):
     rows = {}
     report = a.results / "offline.md"
+    stale = 0
     for f in sorted((a.results / "runs").glob("*/*/seed-*.json")):
         r = json.loads(f.read_text())
+        if r.get("dataset_sha256") != dataset_sha256(r["dataset"]):
+            stale += 1
+            continue
         rows.setdefault(r["dataset"], {}).setdefault(r["algo"], []).append(r)
+    if stale:
+        print(f"left out {stale} runs made on another version of their dataset", file=sys.stderr)
     algos = sorted({al for d in rows.values() for al in d})
     settings = sorted({json.dumps(r["settings"], sort_keys=True)
                        for d in rows.values() for runs in d.values() for r in runs})
@@ -293,8 +307,11 @@ def main():
                     settings = {"steps": a.steps, "eval_every": a.eval_every,
                                 "episodes": a.episodes, "threads": a.threads}
                     f = a.results / "runs" / algo / ds / f"seed-{seed}.json"
-                    if f.exists() and json.loads(f.read_text())["settings"] == settings:
-                        continue
+                    sha = dataset_sha256(ds)
+                    if f.exists():
+                        old = json.loads(f.read_text())
+                        if old["settings"] == settings and old.get("dataset_sha256") == sha:
+                            continue
                     print(f"{algo} on {ds}, seed {seed} ...", flush=True)
                     if algo in LVREP_PIPELINES:
                         env_id, curve, wall = run_lvrep(algo, ds, seed, a)
@@ -302,8 +319,8 @@ def main():
                         env_id, curve, wall = run_peer(algo, ds, seed, a)
                     f.parent.mkdir(parents=True, exist_ok=True)
                     f.write_text(json.dumps({
-                        "algo": algo, "dataset": ds, "env": env_id, "seed": seed,
-                        "settings": settings, "wall_seconds": wall, "final": curve[-1],
+                        "algo": algo, "dataset": ds, "dataset_sha256": sha, "env": env_id,
+                        "seed": seed, "settings": settings, "wall_seconds": wall, "final": curve[-1],
                         "curve": curve}, indent=1) + "\n")
     table(a)
 
