@@ -595,13 +595,24 @@ impl<'s> ChunkPlan<'s> {
         let mut next = vec![0u64; topics.len()];
         let mut per_channel: HashMap<u16, u64> = HashMap::new();
         let mut planned = Vec::with_capacity(chunks.len());
-        for chunk in chunks {
-            let indexes = summary.read_message_indexes(bytes, chunk).ok()?;
+        // Each chunk's message count per channel, its index read in parallel.
+        let counted: Vec<Option<Vec<(u16, u64)>>> = chunks
+            .par_iter()
+            .map(|chunk| {
+                let indexes = summary.read_message_indexes(bytes, chunk).ok()?;
+                Some(
+                    indexes
+                        .iter()
+                        .map(|(ch, e)| (ch.id, e.len() as u64))
+                        .collect(),
+                )
+            })
+            .collect();
+        for (chunk, counts) in chunks.into_iter().zip(counted) {
             planned.push((chunk, next.clone()));
-            for (ch, entries) in &indexes {
-                let n = entries.len() as u64;
-                *per_channel.entry(ch.id).or_default() += n;
-                if let Some(&t) = topic_of.get(&ch.id) {
+            for (id, n) in counts? {
+                *per_channel.entry(id).or_default() += n;
+                if let Some(&t) = topic_of.get(&id) {
                     next[t] += n;
                 }
             }
