@@ -31,6 +31,7 @@ the paper) at ℓ = 16 (LVREP_PIPELINES).
 """
 
 import argparse
+import functools
 import hashlib
 import json
 import os
@@ -55,6 +56,7 @@ def score(env, ret):
     return 100.0 * (ret - lo) / (hi - lo)
 
 
+@functools.cache
 def dataset_sha256(name):
     """The dataset file's SHA-256: a run is only reused on the same data."""
     return hashlib.sha256((ROOT / "datasets" / f"{name}.parquet").read_bytes()).hexdigest()

@@ -483,42 +483,20 @@ fn chunk_records<'a>(
     Ok(Some(records))
 }
 
-/// One message of a chunk, borrowed from the chunk's records.
-struct ChunkMessage<'a> {
-    channel_id: u16,
-    log_time: u64,
-    data: &'a [u8],
-}
-
-/// The chunk reader's error: the file's, or the caller's.
-enum ChunkError<E> {
-    Mcap(mcap::McapError),
-    Caller(E),
-}
-
-impl<E> ChunkError<E> {
-    fn map_mcap(self, f: impl FnOnce(mcap::McapError) -> Error) -> E
-    where
-        E: From<Error>,
-    {
-        match self {
-            ChunkError::Mcap(e) => f(e).into(),
-            ChunkError::Caller(e) => e,
-        }
-    }
-}
-
 /// Every message record of a chunk's records (each an opcode, a
 /// little-endian u64 length and the body), in order; other records are
 /// skipped. A message of a channel the summary does not know is an error,
 /// as the crate's reader makes it.
-fn for_each_message<E>(
+/// `f` gets each message's channel id, log time and data; `bad` makes the
+/// file's errors the caller's.
+fn for_each_message<E: From<Error>>(
     mut records: &[u8],
     summary: &mcap::Summary,
-    mut f: impl FnMut(ChunkMessage<'_>) -> Result<(), E>,
-) -> Result<(), ChunkError<E>> {
+    bad: impl Fn(mcap::McapError) -> Error,
+    mut f: impl FnMut(u16, u64, &[u8]) -> Result<(), E>,
+) -> Result<(), E> {
     use mcap::records::{Record, op};
-    let truncated = || ChunkError::Mcap(mcap::McapError::UnexpectedEoc);
+    let truncated = || E::from(bad(mcap::McapError::UnexpectedEoc));
     while !records.is_empty() {
         let (&opcode, rest) = records.split_first().ok_or_else(truncated)?;
         let (len, rest) = rest.split_first_chunk::<8>().ok_or_else(truncated)?;
@@ -532,22 +510,18 @@ fn for_each_message<E>(
             continue;
         }
         let Record::Message { header, data } =
-            mcap::read::parse_record(opcode, body).map_err(ChunkError::Mcap)?
+            mcap::read::parse_record(opcode, body).map_err(&bad)?
         else {
             continue;
         };
         if !summary.channels.contains_key(&header.channel_id) {
-            return Err(ChunkError::Mcap(mcap::McapError::UnknownChannel(
+            return Err(bad(mcap::McapError::UnknownChannel(
                 header.sequence,
                 header.channel_id,
-            )));
+            ))
+            .into());
         }
-        f(ChunkMessage {
-            channel_id: header.channel_id,
-            log_time: header.log_time,
-            data: &data,
-        })
-        .map_err(ChunkError::Caller)?;
+        f(header.channel_id, header.log_time, &data)?;
     }
     Ok(())
 }
@@ -689,10 +663,7 @@ fn read_chunks<A: Send, E: From<Error> + Send>(
             let Some(records) = chunk_records(bytes, index, buf).map_err(bad)? else {
                 return Ok(false);
             };
-            for_each_message(records, plan.summary, |m| {
-                add(m.channel_id, m.log_time, m.data)
-            })
-            .map_err(|e| e.map_mcap(bad))?;
+            for_each_message(records, plan.summary, bad, &mut add)?;
             Ok(true)
         })?;
         if !whole {
