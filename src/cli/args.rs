@@ -1,6 +1,7 @@
 //! The command line as clap sees it: flags close to what the user types.
 //! Resolution into library specs happens in the command modules.
 
+use std::num::NonZeroU64;
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
@@ -295,4 +296,8 @@ pub struct ExportArgs {
     /// Message encoding: json, protobuf or cdr.
     #[arg(long, default_value = "json")]
     pub encoding: String,
+    /// Write every N-th episode only (the first, the (N+1)-th, ...), whole;
+    /// 1 writes them all.
+    #[arg(long, default_value_t = NonZeroU64::MIN, value_name = "N")]
+    pub episode_stride: NonZeroU64,
 }

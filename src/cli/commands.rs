@@ -809,7 +809,7 @@ fn export(g: &Global, a: ExportArgs) -> Result<()> {
     }
     let (meta, t) = crate::dataset::parquet::load(&a.data)?;
     let sha = crate::dataset::ingest::sha256_file(&a.data)?;
-    let r = crate::dataset::mcap_log::export(&a.out, encoding, &meta, &sha, &t)?;
+    let r = crate::dataset::mcap_log::export(&a.out, encoding, &meta, &sha, &t, a.episode_stride)?;
     if g.json {
         println!("{}", serde_json::json!({"type": "export", "result": r}));
     } else {

@@ -30,6 +30,7 @@
 
 use std::collections::BTreeMap;
 use std::fmt;
+use std::num::NonZeroU64;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
@@ -487,24 +488,45 @@ pub struct ExportReport {
 /// Writes the dataset `t` (with its metadata `meta`) as a log at `out`:
 /// one transition message per row, in row order, at the row's timestamp
 /// (its row index in nanoseconds when it has none), and the `lvrep.export`
-/// record naming the environment and the dataset it came from.
+/// record naming the environment and the dataset it came from. With an
+/// `episode_stride` N above 1, only every N-th episode (the first, the
+/// (N+1)-th, ... in row order) is written, whole, and the record says N.
 pub fn export(
     out: &Path,
     encoding: Encoding,
     meta: &super::DatasetMeta,
     source_sha256: &str,
     t: &super::Transitions,
+    episode_stride: NonZeroU64,
 ) -> Result<ExportReport> {
     let mut metadata = BTreeMap::from([
         ("source_sha256".to_string(), source_sha256.to_string()),
         ("lvrep_version".to_string(), crate::VERSION.to_string()),
     ]);
+    if episode_stride.get() > 1 {
+        metadata.insert("episode_stride".into(), episode_stride.to_string());
+    }
     if let Some(env) = &meta.env {
         metadata.insert("env".into(), env.clone());
     }
     let mut log = LogWriter::create_with_record(out, encoding, EXPORT_METADATA_NAME, metadata)?;
+    // The episode ordinal of row i (counted from 0 as the episode id
+    // changes), so that the stride does not depend on how episodes are
+    // numbered.
+    let (mut ordinal, mut last) = (0u64, None);
+    let (mut transitions, mut episodes) = (0u64, 0u64);
     for i in 0..t.len() {
         let r = t.row(i);
+        let starts = last != Some(r.episode);
+        if starts && last.is_some() {
+            ordinal += 1;
+        }
+        last = Some(r.episode);
+        if ordinal % episode_stride != 0 {
+            continue;
+        }
+        episodes += u64::from(starts);
+        transitions += 1;
         log.transition(
             r.timestamp_ns.map_or(i as u64, |ns| ns.max(0) as u64),
             &TransitionMsg {
@@ -522,8 +544,8 @@ pub fn export(
     let path = log.finish()?;
     Ok(ExportReport {
         out: path.display().to_string(),
-        transitions: t.len() as u64,
-        episodes: t.episode_count(),
+        transitions,
+        episodes,
         encoding,
         env: meta.env.clone(),
     })

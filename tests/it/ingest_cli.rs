@@ -483,6 +483,39 @@ fn export_then_ingest_gives_the_same_dataset() {
         assert_eq!(meta_b.env.as_deref(), Some("Hopper-v5"));
         assert!(a == b, "{encoding}: the round trip changed the transitions");
     }
+    // Every third episode, whole, renumbered by the ingest that reads it.
+    let r = run_ok(
+        dir,
+        &[
+            "export",
+            "--data",
+            "a.parquet",
+            "--episode-stride",
+            "3",
+            "--out",
+            "third.mcap",
+        ],
+    );
+    run_ok(dir, &["ingest", "third.mcap", "--out", "third.parquet"]);
+    let (_, b) = lvrep::dataset::parquet::load(&dir.join("third.parquet")).unwrap();
+    let kept: Vec<usize> = (0..a.len())
+        .filter(|&i| a.row(i).episode % 3 == 0)
+        .collect();
+    assert!(a.episode_count() > 300 && kept.len() < a.len() / 2);
+    assert_eq!(r["result"]["transitions"], kept.len());
+    assert_eq!(r["result"]["episodes"], a.episode_count().div_ceil(3));
+    assert_eq!(b.len(), kept.len());
+    assert_eq!(b.episode_count(), a.episode_count().div_ceil(3));
+    for (j, &i) in kept.iter().enumerate() {
+        let (x, y) = (a.row(i), b.row(j));
+        assert_eq!(y.episode, x.episode / 3, "row {j}");
+        assert_eq!(
+            (y.step, y.obs, y.action, y.reward, y.next_obs),
+            (x.step, x.obs, x.action, x.reward, x.next_obs),
+            "row {j}"
+        );
+        assert_eq!((y.terminated, y.truncated), (x.terminated, x.truncated));
+    }
     let e = run_bad(
         dir,
         &[
