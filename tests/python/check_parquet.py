@@ -12,7 +12,8 @@ The file is read with BOTH pyarrow and polars. Checked:
       reward Float32, next_obs FixedSizeList<Float32, obs_dim>,
       terminated Boolean, truncated Boolean, timestamp_ns Int64
   with every field non-nullable except timestamp_ns (nullable);
-* zstd compression on every column chunk of every row group;
+* zstd compression on every column chunk of every row group, and the
+  float columns encoded BYTE_STREAM_SPLIT;
 * the key-value metadata `lvrep.dataset`: JSON with obs_dim, act_dim, env,
   source (list of {path, sha256, format}), episodes, transitions and
   lvrep_version, whose counts match the file and EXPECTED.json (a source path
@@ -119,8 +120,10 @@ def check_compression(c: Checker, pf: pq.ParquetFile) -> None:
             col = md.row_group(rg).column(ci)
             if col.compression != "ZSTD":
                 bad.add((col.path_in_schema, col.compression))
-    for path, comp in sorted(bad):
-        c.fail(f"parquet: column chunk {path!r} is compressed with {comp}, expected ZSTD")
+            if col.physical_type == "FLOAT" and "BYTE_STREAM_SPLIT" not in col.encodings:
+                bad.add((col.path_in_schema, "+".join(col.encodings)))
+    for path, what in sorted(bad):
+        c.fail(f"parquet: column chunk {path!r} is {what}, expected ZSTD and floats BYTE_STREAM_SPLIT")
 
 
 def sha256_file(path: Path) -> str:
