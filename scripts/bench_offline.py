@@ -12,7 +12,7 @@ gymnasium 1.4.0 (lvrep's environments are bit-identical to it).
 Every run (algorithm, dataset, seed) is cached as
 reports/benchmarks/runs/<algo>/<dataset>/seed-<seed>.json (committed, so the
 table fills across sittings); a run whose file holds the same settings and
-the same dataset (its SHA-256) is not run again, and the table leaves out
+the same dataset (the SHA-256 of its contents) is not run again, and the table leaves out
 runs on another version of their dataset. The report,
 reports/benchmarks/offline.md, gives the D4RL normalised score (mean ± std
 over seeds) of the last policy per dataset and algorithm, the average row,
@@ -42,6 +42,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -56,10 +57,25 @@ def score(env, ret):
     return 100.0 * (ret - lo) / (hi - lo)
 
 
+def content_sha256(path):
+    """SHA-256 of a dataset's contents: each column's name, Arrow type and
+    values in row order (not the file's bytes, which a Parquet writer
+    setting changes while the transitions stay the same)."""
+    t = pq.read_table(path)
+    h = hashlib.sha256()
+    for field, col in zip(t.schema, t.columns):
+        h.update(f"{field.name}:{field.type}\n".encode())
+        a = col.combine_chunks()
+        if pa.types.is_fixed_size_list(a.type):
+            a = a.flatten()
+        h.update(np.ascontiguousarray(a.to_numpy(zero_copy_only=False)).tobytes())
+    return h.hexdigest()
+
+
 @functools.cache
 def dataset_sha256(name):
-    """The dataset file's SHA-256: a run is only reused on the same data."""
-    return hashlib.sha256((ROOT / "datasets" / f"{name}.parquet").read_bytes()).hexdigest()
+    """The dataset's content hash: a run is only reused on the same data."""
+    return content_sha256(ROOT / "datasets" / f"{name}.parquet")
 
 
 def load(name):

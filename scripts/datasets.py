@@ -103,10 +103,14 @@ def make(d, suite, size, work, online):
             lvrep("online", "--env", run["env"], "--algo", "sac", "--steps", run["steps"],
                   "--seed", run["seed"], "--config", DATASETS / run["config"], "--out", run_dir,
                   cwd=ROOT)
+        # The small version keeps every `small_episode_stride`-th episode of
+        # the buffer (a whole buffer up to the medium checkpoint can be
+        # far more than a few MB); the large one keeps them all.
+        stride = d.get("small_episode_stride", 1) if size == "small" else 1
         if replay.exists():
             shutil.copy(replay, work / "replay.parquet")
             lvrep("export", "--data", "replay.parquet", "--encoding", d.get("encoding", "protobuf"),
-                  "--out", mcap, cwd=work)
+                  "--episode-stride", stride, "--out", mcap, cwd=work)
         elif (DATASETS / mcap).exists():
             # Without the run, the committed log is the input; its checksum
             # is still checked against the manifest.
@@ -116,8 +120,9 @@ def make(d, suite, size, work, online):
         m.update(env=run["env"], run=d["run"], step=d["step"],
                  made_by=f"lvrep online --env {run['env']} --algo sac --steps {run['steps']} "
                          f"--seed {run['seed']} --config datasets/{run['config']}, "
-                         f"checkpoint step {d['step']}, exported by lvrep export",
-                 encoding=d.get("encoding", "protobuf"))
+                         f"checkpoint step {d['step']}, exported by lvrep export"
+                         + (f" --episode-stride {stride}" if stride > 1 else ""),
+                 episode_stride=stride, encoding=d.get("encoding", "protobuf"))
         inputs = [mcap]
     else:
         sys.exit(f"{name}: unknown kind `{kind}` (collect, concat, replay)")
