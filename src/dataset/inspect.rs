@@ -60,6 +60,38 @@ fn stats_exprs(e: Expr, name: &str) -> [Expr; 4] {
     ]
 }
 
+impl Stats {
+    /// The statistics of `xs` in their order (NaN for none), as numpy
+    /// computes them: mean, then the population std about it.
+    fn of(xs: &[f64]) -> Stats {
+        let n = xs.len() as f64;
+        let mean = xs.iter().sum::<f64>() / n;
+        Stats {
+            mean,
+            std: (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt(),
+            min: xs.iter().copied().reduce(f64::min).unwrap_or(f64::NAN),
+            max: xs.iter().copied().reduce(f64::max).unwrap_or(f64::NAN),
+        }
+    }
+}
+
+/// Each episode's return (its rewards summed in row order) and length, in
+/// episode order: one pass, so the same file gives the same bits (a
+/// polars group-by's partial sums and their order vary from run to run).
+fn per_episode(df: &DataFrame) -> Result<(Vec<f64>, Vec<f64>)> {
+    let mut by = std::collections::BTreeMap::<u32, (f64, f64)>::new();
+    let episode = df.column("episode")?.u32()?;
+    let reward = df.column("reward")?.f32()?;
+    for (e, r) in episode.iter().zip(reward.iter()) {
+        if let (Some(e), Some(r)) = (e, r) {
+            let ep = by.entry(e).or_default();
+            ep.0 += f64::from(r);
+            ep.1 += 1.0;
+        }
+    }
+    Ok(by.into_values().unzip())
+}
+
 fn get_stats(df: &DataFrame, name: &str) -> Result<Stats> {
     let v = |s: &str| -> Result<f64> {
         let c = df.column(&format!("{name}/{s}"))?;
@@ -96,7 +128,7 @@ pub fn inspect(path: &Path) -> Result<Inspection> {
     let file = std::fs::File::open(path).map_err(|e| crate::io::Error::io(path, e))?;
     let bytes = file.metadata().map(|m| m.len()).unwrap_or(0);
     let df = ParquetReader::new(file).finish()?;
-    let lf = df.lazy();
+    let lf = df.clone().lazy();
 
     let mut exprs = vec![
         len().cast(DataType::UInt64).alias("transitions"),
@@ -129,21 +161,8 @@ pub fn inspect(path: &Path) -> Result<Inspection> {
     let totals = lf.clone().select(exprs).collect()?;
     let count = |name: &str| -> Result<u64> { Ok(totals.column(name)?.u64()?.get(0).unwrap_or(0)) };
 
-    let per_episode = lf
-        .group_by([col("episode")])
-        .agg([
-            col("reward").cast(DataType::Float64).sum().alias("return"),
-            len().alias("length"),
-        ])
-        .select(
-            stats_exprs(col("return"), "return")
-                .into_iter()
-                .chain(stats_exprs(col("length"), "length"))
-                .collect::<Vec<_>>(),
-        )
-        .collect()?;
-
-    let episode_return = get_stats(&per_episode, "return")?;
+    let (returns, lengths) = per_episode(&df)?;
+    let episode_return = Stats::of(&returns);
     let normalized_score = meta
         .as_ref()
         .and_then(|m| m.env.as_deref())
@@ -171,6 +190,34 @@ pub fn inspect(path: &Path) -> Result<Inspection> {
         reward: get_stats(&totals, "reward")?,
         episode_return,
         normalized_score,
-        episode_length: get_stats(&per_episode, "length")?,
+        episode_length: Stats::of(&lengths),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The per-episode statistics are the same bits every time for the same
+    /// file (a polars group-by gave three different last digits of the
+    /// return's std in eight runs here), and they are numpy's.
+    #[test]
+    fn episode_statistics_are_reproducible_and_numpys() {
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/hopper-medium-replay.parquet");
+        let first = inspect(&path).unwrap();
+        assert!(first.episodes > 100);
+        let bits = |i: &Inspection| {
+            [&i.episode_return, &i.episode_length]
+                .map(|s| [s.mean, s.std, s.min, s.max].map(f64::to_bits))
+        };
+        for _ in 0..7 {
+            assert_eq!(bits(&inspect(&path).unwrap()), bits(&first));
+        }
+        let s = Stats::of(&[1.0, 2.0, 4.0, 9.0]);
+        // numpy: mean 4.0, std 3.082207001484488 (ddof 0).
+        assert_eq!((s.mean, s.min, s.max), (4.0, 1.0, 9.0));
+        assert!((s.std - 3.082207001484488).abs() < 1e-15);
+        assert!(Stats::of(&[]).mean.is_nan());
+    }
 }
