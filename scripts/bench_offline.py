@@ -27,7 +27,9 @@ shape at the paper's sizes (LVREP_PIPELINES below), every stage run afresh
 behaviour-cloning baseline at the same budget (LVREP_PIPELINES), a reference for
 what the data's own actions score (not a peer in the speed ratio). `lvrep+bc`:
 LV-Rep with TD3+BC's behaviour term in its actor's loss (`bc_weight`, not in
-the paper) at ℓ = 16 (LVREP_PIPELINES).
+the paper) at ℓ = 16 (LVREP_PIPELINES). `sac+bc`: lvrep's SAC with the same
+actor loss but the critic on (s, a) (`train` with `algo = "sac"`), the
+control for what the critic on φ changes.
 """
 
 import argparse
@@ -196,6 +198,15 @@ kind = "train"
 data = {{ stage = "dataset" }}
 [stages.policy.train]
 algo = "bc"
+""" + TRAIN_BUDGET,
+    # The control for φ: `lvrep+bc`'s actor loss and SAC, the critic on
+    # (s, a) instead of φ (no model, no penalty).
+    "sac+bc": PIPELINE_HEAD + """[stages.policy]
+kind = "train"
+data = {{ stage = "dataset" }}
+[stages.policy.train]
+algo = "sac"
+bc_weight = 0.4
 """ + TRAIN_BUDGET,
 }
 

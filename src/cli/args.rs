@@ -231,7 +231,7 @@ pub struct TrainArgs {
     /// The dataset (Parquet, as `lvrep ingest` writes it).
     #[arg(long)]
     pub data: PathBuf,
-    /// The penalty directory (as `lvrep penalty` writes it, with its model); not read by `--algo bc`.
+    /// The penalty directory (as `lvrep penalty` writes it, with its model); not read by `--algo bc` or `sac`.
     #[arg(long)]
     pub penalty: Option<PathBuf>,
     /// The model directory; optional, checked to be the one the penalty was computed with.
@@ -240,7 +240,7 @@ pub struct TrainArgs {
     /// The train config (TOML, the fields of the `train` table of a `train` stage); defaults if left out.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// `lvrep_sac` or `bc`; overrides the config's `algo`.
+    /// `lvrep_sac`, `bc` (behaviour cloning) or `sac` (SAC with the critic on (s, a), no penalty); overrides the config's `algo`.
     #[arg(long)]
     pub algo: Option<String>,
     /// The policy directory to write (config.json, actor.safetensors, best/, train.json, curve.csv, learning_curve.svg).

@@ -525,11 +525,12 @@ fn train(g: &Global, bars: &Bars, a: TrainArgs) -> Result<()> {
     let mut train: TrainConfig = read_config(a.config.as_deref())?;
     if let Some(algo) = &a.algo {
         train.algo = match algo.as_str() {
-            "lvrep_sac" | "lvrep-sac" | "sac" => Algo::LvrepSac,
+            "lvrep_sac" | "lvrep-sac" => Algo::LvrepSac,
             "bc" => Algo::Bc,
+            "sac" => Algo::Sac,
             other => {
                 return Err(UsageError(format!(
-                    "--algo {other}: unknown algorithm (lvrep_sac or bc)"
+                    "--algo {other}: unknown algorithm (lvrep_sac, bc or sac)"
                 ))
                 .into());
             }
@@ -541,7 +542,7 @@ fn train(g: &Global, bars: &Bars, a: TrainArgs) -> Result<()> {
     if train.algo == Algo::LvrepSac {
         let Some(p) = &a.penalty else {
             return Err(UsageError(
-                "--penalty is required for lvrep_sac (or pass --algo bc)".into(),
+                "--penalty is required for lvrep_sac (or pass --algo bc or sac)".into(),
             )
             .into());
         };

@@ -103,7 +103,7 @@ impl TrainStage {
         config.train.validate().map_err(|e| bad(e.to_string()))?;
         if config.train.algo == Algo::LvrepSac && config.penalty.is_none() {
             return Err(bad(
-                "`penalty` is missing: `lvrep_sac` trains on a penalty directory (or use `algo = \"bc\"`)".into(),
+                "`penalty` is missing: `lvrep_sac` trains on a penalty directory (or use `algo = \"bc\"` or `\"sac\"`)".into(),
             ));
         }
         Ok(TrainStage {
@@ -112,12 +112,12 @@ impl TrainStage {
         })
     }
 
-    /// The penalty, when the algorithm reads one (`bc` does not).
+    /// The penalty, when the algorithm reads one (`bc` and `sac` do not).
     fn penalty(&self) -> Option<&PenaltyRef> {
         self.config
             .penalty
             .as_ref()
-            .filter(|_| self.config.train.algo != Algo::Bc)
+            .filter(|_| self.config.train.algo == Algo::LvrepSac)
     }
 
     /// The penalty directory, when the algorithm reads one.

@@ -128,6 +128,29 @@ fn train_writes_a_policy_that_evaluate_scores_the_same_and_is_cached() {
     assert!(dir.join("runs/bc/config.json").is_file());
     let bc_report = read_json(&dir.join("runs/bc/train.json"));
     assert!(bc_report["curve"][0]["actor_loss"].is_null());
+
+    // Nor does SAC with the critic on (s, a), which logs its losses.
+    let sac = run_ok(
+        dir,
+        &[
+            "train",
+            "--algo",
+            "sac",
+            "--data",
+            "hopper.parquet",
+            "--config",
+            "train.toml",
+            "--out",
+            "runs/sac",
+        ],
+    );
+    assert_eq!(sac["result"]["algo"], "sac");
+    let sac_report = read_json(&dir.join("runs/sac/train.json"));
+    for r in sac_report["curve"].as_array().unwrap() {
+        assert!(r["actor_loss"].as_f64().unwrap().is_finite());
+        assert_eq!(r["b_data"], 0.0);
+    }
+    assert_ne!(sac["key"], bc["key"]);
 }
 
 #[test]

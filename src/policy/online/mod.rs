@@ -52,7 +52,7 @@ use crate::penalty::Penalty;
 use crate::policy::train::features::FeatureMap;
 use crate::policy::train::latent::LatentTrainer;
 use crate::policy::train::nets::{ActorNet, Critics};
-use crate::policy::train::sac::{CriticInput, Hyper, Sac};
+use crate::policy::train::sac::{Hyper, Sac, StateAction};
 use crate::policy::train::{self, EvalPoint, Frame, Snapshot, Table, normals};
 use crate::progress::{Progress, interrupted};
 
@@ -172,30 +172,6 @@ mod stream {
     pub const RESET: u64 = 8;
     pub const LATENT_INIT: u64 = 9;
     pub const LATENT: u64 = 10;
-}
-
-/// The critics' input for plain SAC: [s, a] in raw units.
-struct StateAction;
-
-impl CriticInput for StateAction {
-    fn encode(
-        &self,
-        obs: burn::tensor::Tensor<2>,
-        act: burn::tensor::Tensor<2>,
-        _: &mut ChaCha8Rng,
-    ) -> (burn::tensor::Tensor<2>, burn::tensor::Tensor<2>) {
-        let rows = obs.dims()[0];
-        let device = obs.device();
-        (
-            burn::tensor::Tensor::cat(vec![obs, act], 1),
-            burn::tensor::Tensor::zeros([rows, 1], &device),
-        )
-    }
-
-    fn penalty(&self, x: burn::tensor::Tensor<2>) -> burn::tensor::Tensor<2> {
-        let rows = x.dims()[0];
-        burn::tensor::Tensor::zeros([rows, 1], &x.device())
-    }
 }
 
 /// The size of φ for `config`'s latent model and penalty.
@@ -611,7 +587,7 @@ impl<'a> Run<'a> {
                 .update(actor, frame, b, &l.features, hp, noise, device)?,
             None => self
                 .sac
-                .update(actor, frame, b, &StateAction, hp, noise, device)?,
+                .update(actor, frame, b, &StateAction(None), hp, noise, device)?,
         };
         if !critic.is_finite() {
             return Err(train::Error::Diverged {

@@ -18,6 +18,10 @@ pub enum Algo {
     /// logged one (mean squared error in `[-1, 1]` units); no model, no
     /// penalty. The sanity baseline.
     Bc,
+    /// Soft actor-critic with the critic on (s, a) (s normalised as the
+    /// actor's input): no model, no penalty; with `bc_weight`, SAC+BC. The
+    /// control for what φ does to the critic.
+    Sac,
 }
 
 /// How the pessimism reaches the policy's actions (DESIGN.md 2.4).
@@ -38,7 +42,7 @@ pub enum Pessimism {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
-    /// `lvrep_sac` (default) or `bc`.
+    /// `lvrep_sac` (default), `bc` or `sac`.
     pub algo: Algo,
     /// `penalised_bootstrap` (default) or `model_rollouts`.
     pub pessimism: Pessimism,

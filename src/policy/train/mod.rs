@@ -171,6 +171,7 @@ pub(crate) fn normals(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
 }
 
 /// The action box and observation statistics the policy is made with.
+#[derive(Clone)]
 pub(crate) struct Frame {
     obs_mean: Tensor<2>,
     obs_std: Tensor<2>,
@@ -520,7 +521,7 @@ fn train_on_this_thread(
                 "`lvrep_sac` needs a latent model and its penalty".into(),
             ));
         }
-        (Algo::Bc, _) => None,
+        (Algo::Bc | Algo::Sac, _) => None,
     };
     let mut t = Trainer {
         config,
@@ -545,15 +546,17 @@ fn train_on_this_thread(
         match config.algo {
             Algo::LvrepSac => "train (lv-rep sac)",
             Algo::Bc => "train (bc)",
+            Algo::Sac => "train (sac)",
         },
         Some(config.steps),
     );
-    let out = match fmap {
-        Some(f) => {
+    let out = match (config.algo, fmap) {
+        (Algo::LvrepSac, Some(f)) => {
             let (model, penalty) = inputs.lvrep.expect("lvrep_sac has a model and a penalty");
             t.sac(f, model, penalty, data, &*task, started)
         }
-        None => t.bc(&*task, started),
+        (Algo::Sac, _) => t.plain_sac(&*task, started),
+        _ => t.bc(&*task, started),
     };
     task.finish();
     out
@@ -730,6 +733,82 @@ impl Trainer<'_> {
         self.finish(curve, best, started)
     }
 
+    /// The update's numbers; `bootstrap`: the penalised bootstrap's β.
+    fn hyper(&self, bootstrap: bool) -> sac::Hyper {
+        let c = self.config;
+        let beta = if bootstrap { c.penalty_weight } else { 0.0 };
+        sac::Hyper {
+            gamma: c.gamma,
+            tau: c.tau,
+            actor_lr: c.actor_lr,
+            critic_lr: c.critic_lr,
+            alpha_lr: c.alpha_lr,
+            target_entropy: c.target_entropy.unwrap_or(-(self.real.act_dim as f64)),
+            reward_b: -beta,
+            next_b: -beta,
+            actor_b: beta,
+            bc_weight: c.bc_weight,
+        }
+    }
+
+    /// One SAC update on a batch of `real_rows` dataset rows (the rest from
+    /// the model buffer).
+    fn sac_update(
+        &mut self,
+        learner: &mut Sac,
+        input: &impl sac::CriticInput,
+        hp: &sac::Hyper,
+        real_rows: usize,
+    ) -> Result<sac::Losses> {
+        let b = batch(
+            &self.real,
+            self.model_buffer.as_ref(),
+            self.config.batch_size,
+            real_rows,
+            &mut self.batch_rng,
+            &self.device,
+        );
+        learner.update(
+            &mut self.actor,
+            &self.frame,
+            b,
+            input,
+            hp,
+            &mut self.noise_rng,
+            &self.device,
+        )
+    }
+
+    /// `sac`: the critics on (s, a), no model, no penalty.
+    fn plain_sac(
+        &mut self,
+        task: &dyn crate::progress::Task,
+        started: Instant,
+    ) -> Result<TrainOutput> {
+        let c = self.config;
+        let dim = self.real.obs_dim + self.real.act_dim;
+        let critics = Critics::on_input(
+            dim,
+            &c.critic_hidden,
+            &mut rng(c.seed, stream::CRITIC_INIT),
+            &self.device,
+        );
+        let mut learner = Sac::new(critics, c.init_temperature, &self.device);
+        let hp = self.hyper(false);
+        let input = sac::StateAction(Some(self.frame.clone()));
+        let (mut curve, mut best, mut window) = (Vec::new(), None, Window::default());
+        for s in 1..=c.steps {
+            if interrupted() {
+                return Err(Error::Interrupted);
+            }
+            let [critic, actor, alpha, q, ..] =
+                self.sac_update(&mut learner, &input, &hp, c.batch_size)?;
+            window.add([critic, actor, alpha, q, 0.0, 0.0, f64::NAN]);
+            self.after_step(s, &mut window, true, &mut curve, &mut best, task, started)?;
+        }
+        self.finish(curve, best, started)
+    }
+
     fn sac(
         &mut self,
         mut f: FeatureMap,
@@ -744,20 +823,8 @@ impl Trainer<'_> {
         let mut critic_rng = rng(c.seed, stream::CRITIC_INIT);
         let critics =
             Critics::on_features(f.dim(), &c.critic_hidden, &mut critic_rng, &self.device);
-        let bootstrap = c.pessimism == Pessimism::PenalisedBootstrap;
         let mut learner = Sac::new(critics, c.init_temperature, &self.device);
-        let hp = sac::Hyper {
-            gamma: c.gamma,
-            tau: c.tau,
-            actor_lr: c.actor_lr,
-            critic_lr: c.critic_lr,
-            alpha_lr: c.alpha_lr,
-            target_entropy: c.target_entropy.unwrap_or(-(ad as f64)),
-            reward_b: if bootstrap { -c.penalty_weight } else { 0.0 },
-            next_b: if bootstrap { -c.penalty_weight } else { 0.0 },
-            actor_b: if bootstrap { c.penalty_weight } else { 0.0 },
-            bc_weight: c.bc_weight,
-        };
+        let hp = self.hyper(c.pessimism == Pessimism::PenalisedBootstrap);
         let rollouts = c.pessimism == Pessimism::ModelRollouts;
         if rollouts {
             self.model_buffer = Some(Table::ring(self.real.obs_dim, ad, c.model_buffer));
@@ -797,23 +864,8 @@ impl Trainer<'_> {
                     None => self.rollout(&f, model, &mut rollout_rng)?,
                 }
             }
-            let b = batch(
-                &self.real,
-                self.model_buffer.as_ref(),
-                c.batch_size,
-                real_rows,
-                &mut self.batch_rng,
-                &self.device,
-            );
-            let [critic, actor, alpha, q, b_data, b_pi] = learner.update(
-                &mut self.actor,
-                &self.frame,
-                b,
-                &f,
-                &hp,
-                &mut self.noise_rng,
-                &self.device,
-            )?;
+            let [critic, actor, alpha, q, b_data, b_pi] =
+                self.sac_update(&mut learner, &f, &hp, real_rows)?;
             window.add([critic, actor, alpha, q, b_data, b_pi, latent_elbo]);
             self.after_step(s, &mut window, true, &mut curve, &mut best, task, started)?;
         }

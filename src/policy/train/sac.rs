@@ -1,6 +1,7 @@
 //! One soft actor-critic update (twin critics, target critics, automatic
 //! temperature), shared by `train`, whose critics read φ(s,a) and whose
-//! targets carry the penalty b, and by `online`, whose critics read (s, a).
+//! targets carry the penalty b, and by `online` (and `train`'s plain
+//! `sac`), whose critics read (s, a).
 //! What the critics read is a [`CriticInput`]; everything else is the same
 //! code.
 
@@ -25,6 +26,30 @@ pub trait CriticInput {
 
     /// b `[B, 1]` of an encoded input.
     fn penalty(&self, x: Tensor<2>) -> Tensor<2>;
+}
+
+/// The critics' input of plain SAC, [s, a] (actions raw): s normalised
+/// by the frame when one is given (`train`, whose data gives the
+/// statistics), raw otherwise (`online`, which has none when it starts).
+pub(crate) struct StateAction(pub Option<Frame>);
+
+impl CriticInput for StateAction {
+    fn encode(&self, obs: Tensor<2>, act: Tensor<2>, _: &mut ChaCha8Rng) -> (Tensor<2>, Tensor<2>) {
+        let rows = obs.dims()[0];
+        let device = obs.device();
+        let obs = match &self.0 {
+            Some(frame) => frame.norm(obs),
+            None => obs,
+        };
+        (
+            Tensor::cat(vec![obs, act], 1),
+            Tensor::zeros([rows, 1], &device),
+        )
+    }
+
+    fn penalty(&self, x: Tensor<2>) -> Tensor<2> {
+        Tensor::zeros([x.dims()[0], 1], &x.device())
+    }
 }
 
 /// The numbers of one update.

@@ -262,6 +262,7 @@ fn the_same_seed_gives_the_same_policy_bits() {
     };
     for (algo, p, k) in [
         (Algo::Bc, Pessimism::PenalisedBootstrap, 0),
+        (Algo::Sac, Pessimism::PenalisedBootstrap, 0),
         (Algo::LvrepSac, Pessimism::PenalisedBootstrap, 0),
         (Algo::LvrepSac, Pessimism::ModelRollouts, 0),
         (Algo::LvrepSac, Pessimism::ModelRollouts, 2),
@@ -285,10 +286,14 @@ fn the_same_seed_gives_the_same_policy_bits() {
             assert!(a.curve.iter().all(|r| r.b_data.is_some_and(|b| b >= 0.0)));
         }
         assert_eq!(
+            a.curve.iter().all(|r| r.actor_loss.is_some()),
+            algo != Algo::Bc
+        );
+        assert_eq!(
             a.curve
                 .iter()
                 .all(|r| r.latent_elbo.is_some_and(f64::is_finite)),
-            k > 0,
+            k > 0 && algo == Algo::LvrepSac,
             "the latent ELBO is logged exactly when the model trains"
         );
     }
