@@ -2,8 +2,9 @@
 //! soft actor-critic whose twin critics read φ(s,a) of the fitted latent
 //! model ([`features`], [`nets`]), with the penalty b reaching the policy's
 //! actions by a penalised bootstrap or by model rollouts
-//! ([`config::Pessimism`]); or behaviour cloning as the baseline
-//! ([`config::Algo::Bc`]). Periodic evaluation in MuJoCo, when the dataset
+//! ([`config::Pessimism`]); or, as baselines, behaviour cloning
+//! ([`config::Algo::Bc`]) and SAC with the critics on (s, a)
+//! ([`config::Algo::Sac`]). Periodic evaluation in MuJoCo, when the dataset
 //! names an environment, gives the learning curve; the result is the
 //! policy directory format ([`crate::policy::format`]).
 //!
@@ -11,8 +12,8 @@
 //! (weights, batches, policy noise, feature noise, rollouts), so the same
 //! seed and thread count give the same policy bits.
 //!
-//! The latent model is not trained further here
-//! (`feature_updates_per_step` of the paper is 0): φ is the fitted model's.
+//! By default the latent model is not trained further here
+//! (`feature_updates_per_step` = 0): φ is the fitted model's.
 
 pub mod config;
 pub mod features;
