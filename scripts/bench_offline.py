@@ -326,6 +326,8 @@ def main():
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--threads", type=int, default=os.cpu_count())
     ap.add_argument("--table", action="store_true", help="only rewrite the report")
+    ap.add_argument("--rerun", action="store_true",
+                    help="run again (and replace) runs already cached with these settings")
     ap.add_argument("--results", type=Path, default=RESULTS,
                     help="where runs/, offline.md and curves/ go (default reports/benchmarks)")
     a = ap.parse_args()
@@ -337,7 +339,7 @@ def main():
                                 "episodes": a.episodes, "threads": a.threads}
                     f = a.results / "runs" / algo / ds / f"seed-{seed}.json"
                     sha = dataset_sha256(ds)
-                    if f.exists():
+                    if f.exists() and not a.rerun:
                         old = json.loads(f.read_text())
                         if old["settings"] == settings and old.get("dataset_sha256") == sha:
                             continue
