@@ -115,16 +115,21 @@ impl Writer {
     }
 
     /// Appends rows (same dimensions), writing every row group that is
-    /// complete. The rows of full row groups are written from `t`'s own
-    /// memory; only the rest is copied to wait for more.
+    /// complete. A piece of a row group or more that finds nothing pending
+    /// has its full row groups written from its own memory, and only the
+    /// rest copied to wait for more.
     pub fn push(&mut self, t: Transitions) -> Result<()> {
         self.rows += t.len() as u64;
-        if self.pending.is_empty() {
+        let step = io::parquet::ROW_GROUP_ROWS;
+        if self.pending.is_empty() && t.len() >= step {
             self.pending = t;
         } else {
+            // Pieces smaller than a row group (a chunk's rows) gather in a
+            // buffer sized once per group: grown piece by piece it would be
+            // copied at every doubling, each time into fresh pages.
+            self.pending.reserve_rows(step + t.len());
             self.pending.append(&t, 0);
         }
-        let step = io::parquet::ROW_GROUP_ROWS;
         let full = self.pending.len().saturating_sub(1) / step;
         if full > 0 {
             let rest = self.pending.split_off(full * step);

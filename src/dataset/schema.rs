@@ -198,6 +198,22 @@ impl Transitions {
         self.episode.len()
     }
 
+    /// Room for at least `rows` rows in all, each column grown once (to
+    /// exactly that) if it has less.
+    pub fn reserve_rows(&mut self, rows: usize) {
+        let n = rows.saturating_sub(self.len());
+        let (o, a) = (self.obs_dim, self.act_dim);
+        self.episode.reserve_exact(n);
+        self.step.reserve_exact(n);
+        self.obs.reserve_exact(n * o);
+        self.action.reserve_exact(n * a);
+        self.reward.reserve_exact(n);
+        self.next_obs.reserve_exact(n * o);
+        self.terminated.reserve_exact(n);
+        self.truncated.reserve_exact(n);
+        self.timestamp_ns.reserve_exact(n);
+    }
+
     pub fn is_empty(&self) -> bool {
         self.episode.is_empty()
     }
