@@ -10,7 +10,9 @@ use std::path::Path;
 use super::{DropCounts, Error, Ingested, ReadOptions, Result, Row, Transitions, check_finite};
 use crate::io::json::Cursor;
 use crate::io::mcap::{Raw, read_topics_fold};
+use crate::io::protobuf::FieldDecl;
 use crate::progress::Progress;
+use prost_reflect::Kind;
 use rayon::slice::ParallelSliceMut;
 
 /// The topic `lvrep collect` writes and `ingest` reads by default.
@@ -98,8 +100,72 @@ fn parse_json_fast(data: &[u8], out: &mut JsonTransition) -> Option<()> {
     (c.at_end() && seen == u8::MAX).then_some(())
 }
 
+/// The protobuf form `lvrep collect` writes
+/// ([`super::mcap_log::transition_descriptor_set`]), decoded by prost's
+/// derive when a channel's schema declares exactly these fields
+/// ([`PROTO_FIELDS`]); any other schema is decoded dynamically.
+#[derive(Clone, PartialEq, prost::Message)]
+struct ProtoTransition {
+    #[prost(uint32, tag = "1")]
+    episode: u32,
+    #[prost(uint32, tag = "2")]
+    step: u32,
+    #[prost(float, repeated, tag = "3")]
+    obs: Vec<f32>,
+    #[prost(float, repeated, tag = "4")]
+    action: Vec<f32>,
+    #[prost(float, tag = "5")]
+    reward: f32,
+    #[prost(float, repeated, tag = "6")]
+    next_obs: Vec<f32>,
+    #[prost(bool, tag = "7")]
+    terminated: bool,
+    #[prost(bool, tag = "8")]
+    truncated: bool,
+}
+
+/// [`ProtoTransition`]'s fields as a schema declares them.
+const PROTO_FIELDS: [FieldDecl<'static>; 8] = [
+    ("episode", 1, Kind::Uint32, false),
+    ("step", 2, Kind::Uint32, false),
+    ("obs", 3, Kind::Float, true),
+    ("action", 4, Kind::Float, true),
+    ("reward", 5, Kind::Float, false),
+    ("next_obs", 6, Kind::Float, true),
+    ("terminated", 7, Kind::Bool, false),
+    ("truncated", 8, Kind::Bool, false),
+];
+
+/// Decodes a [`ProtoTransition`] into `out`, its arrays reused; `None`
+/// when prost rejects the bytes (the dynamic path then names the error).
+fn parse_proto_fast(data: &[u8], out: &mut JsonTransition) -> Option<()> {
+    use prost::Message as _;
+    let mut p = ProtoTransition {
+        obs: std::mem::take(&mut out.obs),
+        action: std::mem::take(&mut out.action),
+        next_obs: std::mem::take(&mut out.next_obs),
+        ..Default::default()
+    };
+    p.obs.clear();
+    p.action.clear();
+    p.next_obs.clear();
+    let decoded = p.merge(data).is_ok();
+    *out = JsonTransition {
+        episode: p.episode,
+        step: p.step,
+        obs: p.obs,
+        action: p.action,
+        reward: f64::from(p.reward),
+        next_obs: p.next_obs,
+        terminated: p.terminated,
+        truncated: p.truncated,
+    };
+    decoded.then_some(())
+}
+
 /// Reads one message into `out`: JSON by the fast path or serde_json,
-/// anything else (and JSON both reject) through the general [`Value`] path.
+/// protobuf of [`ProtoTransition`]'s schema by prost's derive, anything
+/// else (and what those reject) through the general [`Value`] path.
 ///
 /// [`Value`]: crate::io::Value
 fn parse(path: &Path, topic: &str, raw: &Raw<'_>, out: &mut JsonTransition) -> Result<()> {
@@ -111,6 +177,11 @@ fn parse(path: &Path, topic: &str, raw: &Raw<'_>, out: &mut JsonTransition) -> R
             *out = j;
             return Ok(());
         }
+    }
+    if raw.protobuf().is_some_and(|p| p.declares(&PROTO_FIELDS))
+        && parse_proto_fast(raw.data, out).is_some()
+    {
+        return Ok(());
     }
     let value = raw
         .decode()
@@ -524,6 +595,133 @@ mod tests {
             assert_ne!(bad, ok, "{from} not in the message");
             assert!(fast(&bad).is_none(), "{bad}");
         }
+    }
+
+    /// A decoder of `lvrep.Transition` with its file descriptor changed by
+    /// `edit` (fields in `lvrep collect`'s order: episode, step, obs, ...).
+    fn proto_decoder(
+        edit: impl FnOnce(&mut prost_types::FileDescriptorProto),
+    ) -> crate::io::protobuf::ProtoDecoder {
+        use prost::Message as _;
+        let mut fds = crate::dataset::mcap_log::transition_descriptor_set();
+        edit(&mut fds.file[0]);
+        crate::io::protobuf::ProtoDecoder::new("lvrep.Transition", &fds.encode_to_vec()).unwrap()
+    }
+
+    /// The dynamic path's reading of `data`, as `parse` falls back to it.
+    fn dynamic(dec: &crate::io::protobuf::ProtoDecoder, data: &[u8]) -> JsonTransition {
+        let v = dec.decode(data).unwrap();
+        parse_value(Path::new("x.mcap"), "t", 0, &v).unwrap()
+    }
+
+    /// Messages of `lvrep collect`'s schema, encoded packed (as prost and
+    /// Python write them) or not, with fields left at their defaults (so
+    /// absent on the wire), repeated, or unknown to the schema, and
+    /// messages concatenated (a later scalar wins, arrays join): prost's
+    /// derive reads each exactly as the dynamic decoder does.
+    #[test]
+    fn the_protobuf_fast_path_reads_what_the_dynamic_decoder_reads() {
+        use prost::Message as _;
+        use prost_reflect::{DynamicMessage, Value as P};
+        let dec = proto_decoder(|_| {});
+        assert!(dec.declares(&PROTO_FIELDS));
+        // The same fields unpacked, and with an extra field 9 the reader's
+        // schema does not know.
+        let unpacked = proto_decoder(|file| {
+            let fields = &mut file.message_type[0].field;
+            for f in fields.iter_mut() {
+                f.options = Some(prost_types::FieldOptions {
+                    packed: Some(false),
+                    ..Default::default()
+                });
+            }
+            let mut extra = fields[0].clone();
+            extra.name = Some("extra".into());
+            extra.json_name = Some("extra".into());
+            extra.number = Some(9);
+            fields.push(extra);
+        });
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut scratch = JsonTransition::default();
+        for i in 0..400 {
+            let writer = if i % 2 == 0 { &dec } else { &unpacked };
+            let mut bytes = Vec::new();
+            for _ in 0..rng.random_range(1..4) {
+                let mut m = DynamicMessage::new(writer.descriptor().clone());
+                let floats = |rng: &mut rand_chacha::ChaCha8Rng, most: usize| {
+                    let n = rng.random_range(0..most);
+                    P::List(
+                        (0..n)
+                            .map(|_| P::F32(rng.random::<f32>() * 8.0 - 4.0))
+                            .collect(),
+                    )
+                };
+                let zero = rng.random_bool(0.2);
+                let int =
+                    |rng: &mut rand_chacha::ChaCha8Rng| P::U32(if zero { 0 } else { rng.random() });
+                for (name, value) in [
+                    ("episode", int(&mut rng)),
+                    ("step", int(&mut rng)),
+                    ("obs", floats(&mut rng, 20)),
+                    ("action", floats(&mut rng, 7)),
+                    ("reward", P::F32(if zero { 0.0 } else { rng.random() })),
+                    ("next_obs", floats(&mut rng, 20)),
+                    ("terminated", P::Bool(rng.random())),
+                    ("truncated", P::Bool(rng.random())),
+                    ("extra", int(&mut rng)),
+                ] {
+                    if rng.random_bool(0.85)
+                        && writer.descriptor().get_field_by_name(name).is_some()
+                    {
+                        m.set_field_by_name(name, value);
+                    }
+                }
+                bytes.extend(m.encode_to_vec());
+            }
+            parse_proto_fast(&bytes, &mut scratch).unwrap();
+            assert_eq!(scratch, dynamic(&dec, &bytes), "message {i}");
+        }
+        // A wire type the schema does not allow: declined (the dynamic
+        // path then reports it), like the dynamic decoder.
+        let bad = [0x0d, 0, 0, 0, 0]; // field 1 as fixed32
+        assert!(parse_proto_fast(&bad, &mut scratch).is_none());
+        assert!(dec.decode(&bad).is_err());
+    }
+
+    /// Any other schema is left to the dynamic decoder: another field,
+    /// number or type, a declared default (proto2), a oneof.
+    #[test]
+    fn the_protobuf_fast_path_needs_exactly_its_schema() {
+        use prost_types::field_descriptor_proto::Type;
+        let edits: [fn(&mut prost_types::FileDescriptorProto); 5] = [
+            |file| {
+                let f = &mut file.message_type[0].field;
+                let mut extra = f[0].clone();
+                extra.name = Some("extra".into());
+                extra.json_name = Some("extra".into());
+                extra.number = Some(9);
+                f.push(extra);
+            },
+            |file| file.message_type[0].field[1].number = Some(12),
+            |file| file.message_type[0].field[4].r#type = Some(Type::Double as i32),
+            |file| {
+                file.syntax = Some("proto2".into());
+                file.message_type[0].field[0].default_value = Some("3".into());
+            },
+            |file| {
+                let m = &mut file.message_type[0];
+                m.oneof_decl.push(prost_types::OneofDescriptorProto {
+                    name: Some("flag".into()),
+                    ..Default::default()
+                });
+                m.field[6].oneof_index = Some(0);
+            },
+        ];
+        for (i, edit) in edits.into_iter().enumerate() {
+            assert!(!proto_decoder(edit).declares(&PROTO_FIELDS), "edit {i}");
+        }
+        // proto2 without defaults reads as proto3 does: still the fast path.
+        assert!(proto_decoder(|file| file.syntax = Some("proto2".into())).declares(&PROTO_FIELDS));
     }
 }
 

@@ -61,6 +61,14 @@ impl Raw<'_> {
         matches!(self.decoder, Decoder::Json)
     }
 
+    /// The channel's protobuf decoder, when its messages are protobuf.
+    pub fn protobuf(&self) -> Option<&ProtoDecoder> {
+        match self.decoder {
+            Decoder::Protobuf(p) => Some(p),
+            _ => None,
+        }
+    }
+
     /// Decodes the message by its channel's encoding.
     pub fn decode(&self) -> Result<Value, String> {
         self.decoder.decode(self.data)

@@ -2,14 +2,22 @@
 //! them: a serialized `FileDescriptorSet` and the full message name.
 
 use prost::Message as _;
-use prost_reflect::{DescriptorPool, DynamicMessage, MessageDescriptor, ReflectMessage};
+use prost_reflect::{DescriptorPool, DynamicMessage, Kind, MessageDescriptor, ReflectMessage};
 
 use super::Value;
+
+/// A field as a schema declares it: name, number, type, and whether it is
+/// repeated ([`ProtoDecoder::declares`]).
+pub type FieldDecl<'a> = (&'a str, u32, Kind, bool);
 
 /// Decodes messages of one protobuf type.
 #[derive(Debug, Clone)]
 pub struct ProtoDecoder {
     descriptor: MessageDescriptor,
+    /// The message's fields in number order, as [`FieldDecl`]s; `None`
+    /// when one of them declares a default value or belongs to a oneof
+    /// (what a struct decoded by prost's derive would not reproduce).
+    plain_fields: Option<Vec<(String, u32, Kind, bool)>>,
 }
 
 impl ProtoDecoder {
@@ -23,7 +31,42 @@ impl ProtoDecoder {
         let descriptor = pool
             .get_message_by_name(name)
             .ok_or_else(|| format!("schema does not define message `{name}`"))?;
-        Ok(ProtoDecoder { descriptor })
+        let mut fields: Vec<_> = descriptor.fields().collect();
+        fields.sort_by_key(|f| f.number());
+        let plain_fields = fields
+            .iter()
+            .map(|f| {
+                let plain = f.field_descriptor_proto().default_value.is_none()
+                    && f.containing_oneof().is_none();
+                plain.then(|| (f.name().to_owned(), f.number(), f.kind(), f.is_list()))
+            })
+            .collect();
+        Ok(ProtoDecoder {
+            descriptor,
+            plain_fields,
+        })
+    }
+
+    pub fn descriptor(&self) -> &MessageDescriptor {
+        &self.descriptor
+    }
+
+    /// Whether the message type has exactly `fields` (in number order),
+    /// none with a declared default or in a oneof. Then a struct with the
+    /// same fields and tags, decoded by prost's derive, reads every message
+    /// as [`ProtoDecoder::decode`] does: the same wire rules (the last of a
+    /// repeated scalar wins, repeated fields packed or not and concatenated,
+    /// unknown fields skipped) and the same defaults for absent fields.
+    pub fn declares(&self, fields: &[FieldDecl<'_>]) -> bool {
+        self.plain_fields.as_ref().is_some_and(|own| {
+            own.len() == fields.len()
+                && own
+                    .iter()
+                    .zip(fields)
+                    .all(|((n, num, k, list), (n2, num2, k2, list2))| {
+                        n == n2 && num == num2 && k == k2 && list == list2
+                    })
+        })
     }
 
     pub fn decode(&self, data: &[u8]) -> Result<Value, String> {
