@@ -4,15 +4,20 @@
 //! - the Python peer `scripts/bench_ingest.py ingest` (mcap + json + pyarrow),
 //! - the floor: reading the file's bytes and decompressing its chunks.
 //!
+//! Then the same transitions as protobuf and CDR (ROS 2) logs (written once
+//! by `lvrep export`'s code), ours against the floor only: the Python peer
+//! reads JSON.
+//!
 //! Writes `reports/bench/ingest.json`. `LVREP_BENCH_TRANSITIONS` sets the
-//! log size (default 1,000,000); the log is generated once by the Python
-//! writer and kept in `target/bench-data/`.
+//! log size (default 1,000,000); the logs are generated once (the JSON one
+//! by the Python writer) and kept in `target/bench-data/`.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
 use lvrep::dataset::ingest::{IngestSpec, ingest};
+use lvrep::dataset::mcap_log::{Encoding, export};
 use lvrep::progress::NoProgress;
 use mcap::read::LinearReader;
 use mcap::records::Record;
@@ -121,6 +126,45 @@ fn main() {
             ours[r], floors[r], py[r]
         );
     }
+    // The other encodings: the same rows, exported from our Parquet file.
+    let mut by_encoding = serde_json::Map::new();
+    let (meta, rows) = lvrep::dataset::parquet::load(&out_rs).expect("load our dataset");
+    for encoding in [Encoding::Protobuf, Encoding::Cdr] {
+        let name = encoding.to_string();
+        let log = data.join(format!("transitions-{n}-{name}.mcap"));
+        if !log.exists() {
+            eprintln!("writing {}", log.display());
+            let stride = std::num::NonZeroU64::MIN;
+            export(&log, encoding, &meta, "bench", &rows, stride).expect("export");
+        }
+        let spec = IngestSpec {
+            inputs: vec![log.clone()],
+            ..Default::default()
+        };
+        let (mut ours, mut floors) = (vec![], vec![]);
+        for r in 0..3 {
+            floors.push(floor(&log).0);
+            let start = Instant::now();
+            let report = ingest(&spec, &out_rs, &NoProgress).expect("ingest");
+            ours.push(start.elapsed().as_secs_f64());
+            assert_eq!(report.meta.transitions, n);
+            eprintln!(
+                "{name} repeat {r}: ours {:.3}s floor {:.3}s",
+                ours[r], floors[r]
+            );
+        }
+        let (o, f) = (best(&ours), best(&floors));
+        by_encoding.insert(
+            name,
+            serde_json::json!({
+                "file_bytes": std::fs::metadata(&log).unwrap().len(),
+                "repeats": {"ours": ours, "floor": floors},
+                "best_seconds": {"ours": o, "floor": f},
+                "transitions_per_second": n as f64 / o,
+                "ratio_to_floor": o / f,
+            }),
+        );
+    }
     let (o, f, p) = (best(&ours), best(&floors), best(&py));
     let median = |mut v: Vec<f64>| {
         v.sort_by(f64::total_cmp);
@@ -142,6 +186,7 @@ fn main() {
         "ratio_to_floor": o / f,
         "median_of_tries": {"speedup_vs_python": paired(&py, &ours), "ratio_to_floor": paired(&ours, &floors)},
         "aims": {"speedup_vs_python": ">= 10", "ratio_to_floor": "<= 3"},
+        "other_encodings": by_encoding,
         "lvrep_version": lvrep::VERSION,
     });
     let dir = root().join("reports/bench");
