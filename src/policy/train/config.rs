@@ -78,6 +78,11 @@ pub struct TrainConfig {
     /// scaled by its batch's mean magnitude and ã − a in `[-1, 1]` units,
     /// so 0.4 is TD3+BC's α = 2.5. Default 0 (the paper's actor).
     pub bc_weight: f64,
+    /// `lvrep_sac`: the critics see the latent z̄(s,a) (the prior's mean,
+    /// or its class probabilities) beside φ, as public LV-Rep code feeds
+    /// z to a learned layer in its critic; b stays φᵀΣ⁻¹φ. Not the paper's
+    /// critic (an MLP on φ alone). Default false.
+    pub critic_latent: bool,
     /// `model_rollouts`: steps of each rollout. Default 5.
     pub rollout_horizon: usize,
     /// `model_rollouts`: dataset states each rollout round starts from.
@@ -131,6 +136,7 @@ impl Default for TrainConfig {
             target_entropy: None,
             penalty_weight: 1.0,
             bc_weight: 0.0,
+            critic_latent: false,
             rollout_horizon: 5,
             rollout_batch: 1000,
             rollout_every: 250,

@@ -53,6 +53,9 @@ pub struct FeatureMap {
     alpha: f64,
     form: PenaltyForm,
     m: usize,
+    /// The critics' input is [φ, z̄] (z̄ the prior's mean, or its class
+    /// probabilities) instead of φ ([`FeatureMap::with_latent`]).
+    latent_input: bool,
     device: Device,
 }
 
@@ -129,8 +132,26 @@ impl FeatureMap {
             alpha: penalty.alpha,
             form: penalty.form,
             m,
+            latent_input: false,
             device: device.clone(),
         })
+    }
+
+    /// Whether the critics also see the latent z̄(s,a) beside φ (`train`'s
+    /// `critic_latent`); b is still computed from φ alone.
+    pub fn with_latent(mut self, on: bool) -> Self {
+        self.latent_input = on;
+        self
+    }
+
+    /// The size of the critics' input: m, plus z̄'s with the latent.
+    pub fn critic_dim(&self) -> usize {
+        self.m
+            + if self.latent_input {
+                self.config.z_dim()
+            } else {
+                0
+            }
     }
 
     /// Replaces the latent model's networks (a target network kept by
@@ -158,6 +179,18 @@ impl FeatureMap {
         act: Tensor<2>,
         noise: Option<Tensor<2>>,
     ) -> (Tensor<2>, Tensor<2>) {
+        let (phi, r_hat, _) = self.phi_latent(obs, act, noise);
+        (phi, r_hat)
+    }
+
+    /// [`FeatureMap::phi`] and z̄, the prior's mean (Gaussian) or class
+    /// probabilities (categorical), `[B, d_z]`.
+    fn phi_latent(
+        &self,
+        obs: Tensor<2>,
+        act: Tensor<2>,
+        noise: Option<Tensor<2>>,
+    ) -> (Tensor<2>, Tensor<2>, Tensor<2>) {
         let x = (Tensor::cat(vec![obs, act], 1) - self.sa_mean.clone()) / self.sa_std.clone();
         let latent = elbo::prior(&self.net, x, &self.config);
         let (phi, z_mean) = match latent {
@@ -181,9 +214,9 @@ impl FeatureMap {
             }
         };
         let bounds = (self.config.log_std_min, self.config.log_std_max);
-        let r_n = self.net.decoder.forward(z_mean, bounds).reward;
+        let r_n = self.net.decoder.forward(z_mean.clone(), bounds).reward;
         let r_hat = r_n * self.reward_std + self.reward_mean;
-        (phi, r_hat)
+        (phi, r_hat, z_mean)
     }
 
     /// [`FeatureMap::phi`] with the Monte Carlo noise, when the features
@@ -194,12 +227,17 @@ impl FeatureMap {
         act: Tensor<2>,
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> (Tensor<2>, Tensor<2>) {
-        let noise = self.needs_noise().then(|| {
-            let rows = obs.dims()[0];
+        let noise = self.noise(obs.dims()[0], rng);
+        self.phi(obs, act, noise)
+    }
+
+    /// The Monte Carlo features' `[rows, m]` standard normals from `rng`
+    /// (row-major), when they need them.
+    fn noise(&self, rows: usize, rng: &mut rand_chacha::ChaCha8Rng) -> Option<Tensor<2>> {
+        self.needs_noise().then(|| {
             let eps = super::normals(rng, rows * self.m);
             elbo::matrix(eps, rows, self.m, &self.device)
-        });
-        self.phi(obs, act, noise)
+        })
     }
 
     /// b(s,a) `[B, 1]` from φ `[B, m]`.
@@ -218,16 +256,28 @@ impl FeatureMap {
 }
 
 impl super::sac::CriticInput for FeatureMap {
+    /// φ, or [φ, z̄] with the latent input, and r̂.
     fn encode(
         &self,
         obs: Tensor<2>,
         act: Tensor<2>,
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> (Tensor<2>, Tensor<2>) {
-        self.phi_drawing(obs, act, rng)
+        if !self.latent_input {
+            return self.phi_drawing(obs, act, rng);
+        }
+        let noise = self.noise(obs.dims()[0], rng);
+        let (phi, r_hat, z) = self.phi_latent(obs, act, noise);
+        (Tensor::cat(vec![phi, z], 1), r_hat)
     }
 
-    fn penalty(&self, phi: Tensor<2>) -> Tensor<2> {
-        FeatureMap::penalty(self, phi)
+    /// b of the input's φ (its first m columns).
+    fn penalty(&self, x: Tensor<2>) -> Tensor<2> {
+        let x = if self.latent_input {
+            x.narrow(1, 0, self.m)
+        } else {
+            x
+        };
+        FeatureMap::penalty(self, x)
     }
 }

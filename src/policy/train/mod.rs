@@ -515,7 +515,7 @@ fn train_on_this_thread(
     let fmap = match (config.algo, inputs.lvrep) {
         (Algo::LvrepSac, Some((model, penalty))) => {
             model.check_dims("the dataset", data.obs_dim, data.act_dim)?;
-            Some(FeatureMap::new(model, penalty, &device)?)
+            Some(FeatureMap::new(model, penalty, &device)?.with_latent(config.critic_latent))
         }
         (Algo::LvrepSac, None) => {
             return Err(Error::Inputs(
@@ -822,8 +822,12 @@ impl Trainer<'_> {
         let c = self.config;
         let ad = self.real.act_dim;
         let mut critic_rng = rng(c.seed, stream::CRITIC_INIT);
-        let critics =
-            Critics::on_features(f.dim(), &c.critic_hidden, &mut critic_rng, &self.device);
+        let critics = Critics::on_features(
+            f.critic_dim(),
+            &c.critic_hidden,
+            &mut critic_rng,
+            &self.device,
+        );
         let mut learner = Sac::new(critics, c.init_temperature, &self.device);
         let hp = self.hyper(c.pessimism == Pessimism::PenalisedBootstrap);
         let rollouts = c.pessimism == Pessimism::ModelRollouts;
@@ -854,7 +858,7 @@ impl Trainer<'_> {
                         &data.action,
                         &NoProgress,
                     )?;
-                    f = FeatureMap::new(&m, &current, &self.device)?;
+                    f = FeatureMap::new(&m, &current, &self.device)?.with_latent(c.critic_latent);
                 } else {
                     f.set_networks(l.target());
                 }

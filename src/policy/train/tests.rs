@@ -167,6 +167,50 @@ fn features_match_the_penalty_module_categorical() {
     features_match_the_penalty_module(LatentKind::Categorical);
 }
 
+/// With `critic_latent` the critics' input is [φ, μ] (μ the prior's mean,
+/// as the model computes it) and b still φ's: the same as without.
+#[test]
+fn the_latent_critic_input_is_phi_then_the_prior_mean() {
+    use super::sac::CriticInput;
+    let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
+    let d = cpu();
+    let plain = FeatureMap::new(&model, &penalty, &d).unwrap();
+    let with = FeatureMap::new(&model, &penalty, &d)
+        .unwrap()
+        .with_latent(true);
+    let (n, od, ad, m) = (30, data.obs_dim, data.act_dim, plain.dim());
+    let dz = model.z_dim();
+    assert_eq!((plain.critic_dim(), with.critic_dim()), (m, m + dz));
+    let (obs, act) = (&data.obs[..n * od], &data.action[..n * ad]);
+    let input = |f: &FeatureMap| {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        f.encode(
+            matrix(obs.to_vec(), n, od, &d),
+            matrix(act.to_vec(), n, ad, &d),
+            &mut rng,
+        )
+    };
+    let ((x0, r0), (x1, r1)) = (input(&plain), input(&with));
+    assert_eq!(x1.dims(), [n, m + dz]);
+    assert_eq!(read(r0).unwrap(), read(r1).unwrap());
+    assert_eq!(
+        read(plain.penalty(x0.clone())).unwrap(),
+        read(CriticInput::penalty(&with, x1.clone())).unwrap()
+    );
+    let (phi, x1) = (read(x0).unwrap(), read(x1).unwrap());
+    let mean = model.prior_gaussian(obs, act).unwrap().mean;
+    for i in 0..n {
+        assert_eq!(x1[i * (m + dz)..i * (m + dz) + m], phi[i * m..(i + 1) * m]);
+        for j in 0..dz {
+            let (g, w) = (x1[i * (m + dz) + m + j], mean[i * dz + j]);
+            assert!(
+                (g - w).abs() <= 1e-5 * w.abs().max(1.0),
+                "μ[{i}, {j}]: {g} vs {w}"
+            );
+        }
+    }
+}
+
 /// Monte Carlo φ here has the law of the paper's one-z-per-feature form:
 /// averaged over many draws it is the closed form.
 #[test]
