@@ -8,9 +8,11 @@
 use std::path::Path;
 
 use super::{DropCounts, Error, Ingested, ReadOptions, Result, Row, Transitions, check_finite};
+use crate::io::cdr::{FlatField, Ros2Decoder};
 use crate::io::json::Cursor;
 use crate::io::mcap::{Raw, read_topics_fold};
 use crate::io::protobuf::FieldDecl;
+use crate::io::ros2msg::Primitive;
 use crate::progress::Progress;
 use prost_reflect::Kind;
 use rayon::slice::ParallelSliceMut;
@@ -24,7 +26,7 @@ pub const DEFAULT_TOPIC: &str = "/lvrep/transition";
 /// and names the field.
 ///
 /// [`Value`]: crate::io::Value
-#[derive(serde::Deserialize, Debug, PartialEq, Default)]
+#[derive(serde::Deserialize, Debug, Clone, PartialEq, Default)]
 struct JsonTransition {
     episode: u32,
     step: u32,
@@ -163,9 +165,39 @@ fn parse_proto_fast(data: &[u8], out: &mut JsonTransition) -> Option<()> {
     decoded.then_some(())
 }
 
+/// The ROS 2 form `lvrep collect` writes
+/// ([`super::mcap_log::TRANSITION_ROS2_DEF`]), read field by field when a
+/// channel's schema declares exactly these fields.
+const ROS2_FIELDS: [FlatField<'static>; 8] = [
+    ("episode", Primitive::UInt32, false),
+    ("step", Primitive::UInt32, false),
+    ("obs", Primitive::Float32, true),
+    ("action", Primitive::Float32, true),
+    ("reward", Primitive::Float32, false),
+    ("next_obs", Primitive::Float32, true),
+    ("terminated", Primitive::Bool, false),
+    ("truncated", Primitive::Bool, false),
+];
+
+/// Reads a message of [`ROS2_FIELDS`] into `out`, its arrays reused;
+/// `None` where the general decoder would fail (it then names the error).
+fn parse_cdr_fast(dec: &Ros2Decoder, data: &[u8], out: &mut JsonTransition) -> Option<()> {
+    let mut c = dec.cursor(data)?;
+    out.episode = c.u32()?;
+    out.step = c.u32()?;
+    c.f32_seq(&mut out.obs)?;
+    c.f32_seq(&mut out.action)?;
+    out.reward = f64::from(c.f32()?);
+    c.f32_seq(&mut out.next_obs)?;
+    out.terminated = c.bool()?;
+    out.truncated = c.bool()?;
+    Some(())
+}
+
 /// Reads one message into `out`: JSON by the fast path or serde_json,
-/// protobuf of [`ProtoTransition`]'s schema by prost's derive, anything
-/// else (and what those reject) through the general [`Value`] path.
+/// protobuf of [`ProtoTransition`]'s schema by prost's derive, CDR of
+/// [`ROS2_FIELDS`] field by field, anything else (and what those reject)
+/// through the general [`Value`] path.
 ///
 /// [`Value`]: crate::io::Value
 fn parse(path: &Path, topic: &str, raw: &Raw<'_>, out: &mut JsonTransition) -> Result<()> {
@@ -180,6 +212,11 @@ fn parse(path: &Path, topic: &str, raw: &Raw<'_>, out: &mut JsonTransition) -> R
     }
     if raw.protobuf().is_some_and(|p| p.declares(&PROTO_FIELDS))
         && parse_proto_fast(raw.data, out).is_some()
+    {
+        return Ok(());
+    }
+    if let Some(dec) = raw.ros2().filter(|d| d.declares(&ROS2_FIELDS))
+        && parse_cdr_fast(dec, raw.data, out).is_some()
     {
         return Ok(());
     }
@@ -722,6 +759,127 @@ mod tests {
         }
         // proto2 without defaults reads as proto3 does: still the fast path.
         assert!(proto_decoder(|file| file.syntax = Some("proto2".into())).declares(&PROTO_FIELDS));
+    }
+
+    /// A `lvrep_msgs/msg/Transition` in CDR written by hand in either byte
+    /// order (each field aligned to its size from the body's start), and
+    /// `pad` bytes after it.
+    fn cdr_transition(big: bool, t: &JsonTransition, pad: usize) -> Vec<u8> {
+        let mut body: Vec<u8> = Vec::new();
+        let mut put = |bytes: [u8; 4], body: &mut Vec<u8>| {
+            body.resize(body.len().next_multiple_of(4), 0);
+            body.extend(if big {
+                bytes.iter().rev().copied().collect::<Vec<_>>()
+            } else {
+                bytes.to_vec()
+            });
+        };
+        let seq = |v: &[f32], body: &mut Vec<u8>, put: &mut dyn FnMut([u8; 4], &mut Vec<u8>)| {
+            put((v.len() as u32).to_le_bytes(), body);
+            for x in v {
+                put(x.to_le_bytes(), body);
+            }
+        };
+        put(t.episode.to_le_bytes(), &mut body);
+        put(t.step.to_le_bytes(), &mut body);
+        seq(&t.obs, &mut body, &mut put);
+        seq(&t.action, &mut body, &mut put);
+        put((t.reward as f32).to_le_bytes(), &mut body);
+        seq(&t.next_obs, &mut body, &mut put);
+        body.push(u8::from(t.terminated));
+        body.push(u8::from(t.truncated));
+        let mut out = vec![0, u8::from(!big), 0, 0];
+        out.extend(body);
+        out.extend(std::iter::repeat_n(0xee, pad));
+        out
+    }
+
+    fn ros2_decoder(text: &str) -> Ros2Decoder {
+        Ros2Decoder::new("lvrep_msgs/msg/Transition", text).unwrap()
+    }
+
+    /// Messages in both byte orders, with empty and long arrays and bytes
+    /// after the message, and every truncation of some: the field-by-field
+    /// path reads what the general decoder reads and fails where it fails.
+    #[test]
+    fn the_cdr_fast_path_reads_what_the_general_decoder_reads() {
+        let dec = ros2_decoder(crate::dataset::mcap_log::TRANSITION_ROS2_DEF);
+        assert!(dec.declares(&ROS2_FIELDS));
+        let general = |data: &[u8]| -> Option<JsonTransition> {
+            let v = dec.decode(data).ok()?;
+            parse_value(Path::new("x.mcap"), "t", 0, &v).ok()
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut scratch = JsonTransition {
+            obs: vec![9.0; 30],
+            ..Default::default()
+        };
+        for i in 0..300 {
+            let floats = |rng: &mut rand_chacha::ChaCha8Rng, most: usize| -> Vec<f32> {
+                let n = rng.random_range(0..most);
+                (0..n).map(|_| rng.random::<f32>() * 8.0 - 4.0).collect()
+            };
+            let t = JsonTransition {
+                episode: rng.random(),
+                step: rng.random(),
+                obs: floats(&mut rng, 20),
+                action: floats(&mut rng, 7),
+                reward: f64::from(rng.random::<f32>()),
+                next_obs: floats(&mut rng, 20),
+                terminated: rng.random(),
+                truncated: rng.random(),
+            };
+            let big = i % 2 == 1;
+            let data = cdr_transition(big, &t, rng.random_range(0..4));
+            if !big {
+                // The hand-written bytes are what lvrep's writer writes.
+                let mut w = crate::io::cdr_write::CdrWriter::new();
+                w.u32(t.episode).u32(t.step);
+                w.f32_seq(&t.obs).unwrap().f32_seq(&t.action).unwrap();
+                w.f32(t.reward as f32).f32_seq(&t.next_obs).unwrap();
+                w.bool(t.terminated).bool(t.truncated);
+                let want = w.finish();
+                assert_eq!(data[..want.len()], want[..]);
+            }
+            parse_cdr_fast(&dec, &data, &mut scratch).unwrap();
+            assert_eq!(Some(&scratch), general(&data).as_ref(), "message {i}");
+            assert_eq!(scratch, t, "message {i}");
+            if i < 40 {
+                for cut in 0..data.len() {
+                    let got = parse_cdr_fast(&dec, &data[..cut], &mut scratch).map(|()| &scratch);
+                    assert_eq!(
+                        got.cloned(),
+                        general(&data[..cut]),
+                        "message {i} cut at {cut}"
+                    );
+                }
+            }
+        }
+        // Any non-zero byte is true, to both.
+        let mut data = cdr_transition(false, &JsonTransition::default(), 0);
+        *data.last_mut().unwrap() = 7;
+        parse_cdr_fast(&dec, &data, &mut scratch).unwrap();
+        assert!(scratch.truncated);
+        assert_eq!(Some(scratch), general(&data));
+    }
+
+    /// Any other schema is left to the general decoder.
+    #[test]
+    fn the_cdr_fast_path_needs_exactly_its_schema() {
+        let def = crate::dataset::mcap_log::TRANSITION_ROS2_DEF;
+        for other in [
+            def.replace("float32 reward", "float64 reward"),
+            def.replace("float32[] obs", "float32[17] obs"),
+            def.replace("float32[] obs", "float32[<=17] obs"),
+            def.replace("uint32 step", "uint64 step"),
+            def.replace("bool truncated\n", "bool truncated\nuint8 extra\n"),
+            def.replace("uint32 episode\nuint32 step", "uint32 step\nuint32 episode"),
+        ] {
+            assert!(!ros2_decoder(&other).declares(&ROS2_FIELDS), "{other}");
+        }
+        // Constants and comments are not fields.
+        let commented = format!("# a transition\nuint8 KIND=3\n{def}");
+        assert!(ros2_decoder(&commented).declares(&ROS2_FIELDS));
     }
 }
 

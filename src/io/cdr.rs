@@ -83,31 +83,33 @@ impl Ros2Decoder {
         self.decode_message(data).map_err(|e| e.render(&self.name))
     }
 
+    /// Whether the top-level type has exactly `fields`, in order, each a
+    /// single primitive or an unbounded sequence of one: then a
+    /// [`Cursor`] reads its messages field by field, as
+    /// [`Ros2Decoder::decode`] does, without building a [`Value`].
+    pub fn declares(&self, fields: &[FlatField<'_>]) -> bool {
+        self.types.first().is_some_and(|t| {
+            t.fields.len() == fields.len()
+                && t.fields.iter().zip(fields).all(|(f, &(name, p, seq))| {
+                    f.name == name
+                        && matches!(f.elem, Elem::Prim(q) if q == p)
+                        && match f.shape {
+                            Shape::Single => !seq,
+                            Shape::Seq { bound: None } => seq,
+                            _ => false,
+                        }
+                })
+        })
+    }
+
+    /// A cursor at the first field of one message (after its header);
+    /// `None` for a header [`Ros2Decoder::decode`] rejects.
+    pub fn cursor<'a>(&self, data: &'a [u8]) -> Option<Cursor<'a>> {
+        body_reader(data).ok().map(Cursor)
+    }
+
     fn decode_message(&self, data: &[u8]) -> Result<Value, DecodeError> {
-        let [id0, id1, _options0, _options1, body @ ..] = data else {
-            return Err(DecodeError::new(
-                0,
-                format!(
-                    "the message is {} bytes, shorter than the 4-byte CDR header",
-                    data.len()
-                ),
-            ));
-        };
-        let big_endian = match (*id0, *id1) {
-            (0, 0) => true,
-            (0, 1) => false,
-            (a, b) => {
-                return Err(DecodeError::new(
-                    0,
-                    unsupported_encapsulation(u16::from_be_bytes([a, b])),
-                ));
-            }
-        };
-        let mut r = Reader {
-            data: body,
-            pos: 0,
-            big_endian,
-        };
+        let mut r = body_reader(data)?;
         self.read_struct(&mut r, 0, 0)
     }
 
@@ -220,6 +222,79 @@ impl Ros2Decoder {
                 Ok(Value::List(items))
             }
         }
+    }
+}
+
+/// A field of a flat message ([`Ros2Decoder::declares`]): name, type, and
+/// whether it is an unbounded sequence (else one value).
+pub type FlatField<'a> = (&'a str, Primitive, bool);
+
+/// The reader of a message body after its 4-byte encapsulation header.
+fn body_reader(data: &[u8]) -> Result<Reader<'_>, DecodeError> {
+    let [id0, id1, _options0, _options1, body @ ..] = data else {
+        return Err(DecodeError::new(
+            0,
+            format!(
+                "the message is {} bytes, shorter than the 4-byte CDR header",
+                data.len()
+            ),
+        ));
+    };
+    let big_endian = match (*id0, *id1) {
+        (0, 0) => true,
+        (0, 1) => false,
+        (a, b) => {
+            return Err(DecodeError::new(
+                0,
+                unsupported_encapsulation(u16::from_be_bytes([a, b])),
+            ));
+        }
+    };
+    Ok(Reader {
+        data: body,
+        pos: 0,
+        big_endian,
+    })
+}
+
+/// One message's fields read in order, each as [`Ros2Decoder::decode`]
+/// reads it (alignment, byte order, a sequence's count checked against
+/// the bytes left); `None` where decode would fail.
+pub struct Cursor<'a>(Reader<'a>);
+
+impl Cursor<'_> {
+    pub fn u32(&mut self) -> Option<u32> {
+        self.0.u32().ok()
+    }
+
+    pub fn f32(&mut self) -> Option<f32> {
+        self.0.f32().ok()
+    }
+
+    pub fn bool(&mut self) -> Option<bool> {
+        Some(self.0.u8().ok()? != 0)
+    }
+
+    /// A `float32[]` into `out` (replacing what it held).
+    pub fn f32_seq(&mut self, out: &mut Vec<f32>) -> Option<()> {
+        let r = &mut self.0;
+        r.align(4);
+        let n = r.u32().ok()? as usize;
+        out.clear();
+        if n == 0 {
+            return Some(());
+        }
+        if n.saturating_mul(4) > r.remaining() {
+            return None;
+        }
+        // After the 4-byte count the elements are aligned already.
+        let (chunks, _) = r.take(n * 4).ok()?.as_chunks::<4>();
+        if r.big_endian {
+            out.extend(chunks.iter().map(|c| f32::from_be_bytes(*c)));
+        } else {
+            out.extend(chunks.iter().map(|c| f32::from_le_bytes(*c)));
+        }
+        Some(())
     }
 }
 
@@ -491,6 +566,14 @@ impl<'a> Reader<'a> {
 
     fn u32(&mut self) -> Result<u32, DecodeError> {
         Ok(read_num!(self, u32))
+    }
+
+    fn u8(&mut self) -> Result<u8, DecodeError> {
+        Ok(read_num!(self, u8))
+    }
+
+    fn f32(&mut self) -> Result<f32, DecodeError> {
+        Ok(read_num!(self, f32))
     }
 
     fn scalar(&mut self, p: Primitive) -> Result<Value, DecodeError> {

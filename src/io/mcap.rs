@@ -69,6 +69,14 @@ impl Raw<'_> {
         }
     }
 
+    /// The channel's CDR decoder, when its messages are ROS 2 CDR.
+    pub fn ros2(&self) -> Option<&Ros2Decoder> {
+        match self.decoder {
+            Decoder::Ros2(r) => Some(r),
+            _ => None,
+        }
+    }
+
     /// Decodes the message by its channel's encoding.
     pub fn decode(&self) -> Result<Value, String> {
         self.decoder.decode(self.data)
