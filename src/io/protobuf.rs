@@ -54,8 +54,8 @@ impl ProtoDecoder {
     /// Whether the message type has exactly `fields` (in number order),
     /// none with a declared default or in a oneof. Then a struct with the
     /// same fields and tags, decoded by prost's derive, reads every message
-    /// as [`ProtoDecoder::decode`] does: the same wire rules (the last of a
-    /// repeated scalar wins, repeated fields packed or not and concatenated,
+    /// as [`ProtoDecoder::decode`] does: the same wire rules (a scalar given
+    /// twice keeps the last, repeated fields packed or not and concatenated,
     /// unknown fields skipped) and the same defaults for absent fields.
     pub fn declares(&self, fields: &[FieldDecl<'_>]) -> bool {
         self.plain_fields.as_ref().is_some_and(|own| {
