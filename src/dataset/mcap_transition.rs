@@ -20,14 +20,15 @@ use rayon::slice::ParallelSliceMut;
 /// The topic `lvrep collect` writes and `ingest` reads by default.
 pub const DEFAULT_TOPIC: &str = "/lvrep/transition";
 
-/// The JSON form: read by the strict lexer [`parse_json_fast`] or, when it
-/// declines, deserialised by serde_json; anything both reject goes through
-/// the general [`Value`] path, which is more lenient (`2.0` for an integer)
-/// and names the field.
+/// One transition message as read, whatever its encoding ([`parse`]).
+/// JSON is read by the strict lexer [`parse_json_fast`] or, when it
+/// declines, deserialised into it by serde_json; anything both reject goes
+/// through the general [`Value`] path, which is more lenient (`2.0` for an
+/// integer) and names the field.
 ///
 /// [`Value`]: crate::io::Value
 #[derive(serde::Deserialize, Debug, Clone, PartialEq, Default)]
-struct JsonTransition {
+struct TransitionMsg {
     episode: u32,
     step: u32,
     obs: Vec<f32>,
@@ -42,7 +43,7 @@ struct JsonTransition {
 /// each, in any order, read into `out` (its arrays reused); `None` for
 /// anything else (the serde path then decides), leaving `out` partly
 /// written.
-fn parse_json_fast(data: &[u8], out: &mut JsonTransition) -> Option<()> {
+fn parse_json_fast(data: &[u8], out: &mut TransitionMsg) -> Option<()> {
     let mut c = Cursor::new(data);
     if !c.eat(b'{') {
         return None;
@@ -140,7 +141,7 @@ const PROTO_FIELDS: [FieldDecl<'static>; 8] = [
 
 /// Decodes a [`ProtoTransition`] into `out`, its arrays reused; `None`
 /// when prost rejects the bytes (the dynamic path then names the error).
-fn parse_proto_fast(data: &[u8], out: &mut JsonTransition) -> Option<()> {
+fn parse_proto_fast(data: &[u8], out: &mut TransitionMsg) -> Option<()> {
     use prost::Message as _;
     let mut p = ProtoTransition {
         obs: std::mem::take(&mut out.obs),
@@ -152,7 +153,7 @@ fn parse_proto_fast(data: &[u8], out: &mut JsonTransition) -> Option<()> {
     p.action.clear();
     p.next_obs.clear();
     let decoded = p.merge(data).is_ok();
-    *out = JsonTransition {
+    *out = TransitionMsg {
         episode: p.episode,
         step: p.step,
         obs: p.obs,
@@ -181,7 +182,7 @@ const ROS2_FIELDS: [FlatField<'static>; 8] = [
 
 /// Reads a message of [`ROS2_FIELDS`] into `out`, its arrays reused;
 /// `None` where the general decoder would fail (it then names the error).
-fn parse_cdr_fast(dec: &Ros2Decoder, data: &[u8], out: &mut JsonTransition) -> Option<()> {
+fn parse_cdr_fast(dec: &Ros2Decoder, data: &[u8], out: &mut TransitionMsg) -> Option<()> {
     let mut c = dec.cursor(data)?;
     out.episode = c.u32()?;
     out.step = c.u32()?;
@@ -200,12 +201,12 @@ fn parse_cdr_fast(dec: &Ros2Decoder, data: &[u8], out: &mut JsonTransition) -> O
 /// through the general [`Value`] path.
 ///
 /// [`Value`]: crate::io::Value
-fn parse(path: &Path, topic: &str, raw: &Raw<'_>, out: &mut JsonTransition) -> Result<()> {
+fn parse(path: &Path, topic: &str, raw: &Raw<'_>, out: &mut TransitionMsg) -> Result<()> {
     if raw.is_json() {
         if parse_json_fast(raw.data, out).is_some() {
             return Ok(());
         }
-        if let Ok(j) = serde_json::from_slice::<JsonTransition>(raw.data) {
+        if let Ok(j) = serde_json::from_slice::<TransitionMsg>(raw.data) {
             *out = j;
             return Ok(());
         }
@@ -232,7 +233,7 @@ fn parse_value(
     topic: &str,
     index: u64,
     v: &crate::io::Value,
-) -> Result<JsonTransition> {
+) -> Result<TransitionMsg> {
     let at = |what: String| Error::input(path, format!("topic {topic}, message {index}: {what}"));
     let field = |name: &str| {
         v.get_path(name)
@@ -264,7 +265,7 @@ fn parse_value(
     let reward = reward
         .as_f64()
         .ok_or_else(|| at(format!("`reward` must be a number, found {reward}")))?;
-    Ok(JsonTransition {
+    Ok(TransitionMsg {
         episode: uint("episode")?,
         step: uint("step")?,
         obs: floats("obs")?,
@@ -303,7 +304,7 @@ struct Part {
     /// with the file's, which comes earlier in the file.
     error: Option<Error>,
     /// The message being read, its arrays reused from message to message.
-    scratch: JsonTransition,
+    scratch: TransitionMsg,
 }
 
 impl Part {
@@ -515,13 +516,13 @@ mod tests {
     use super::*;
     use rand::{RngExt, SeedableRng};
 
-    fn serde(s: &str) -> Option<JsonTransition> {
+    fn serde(s: &str) -> Option<TransitionMsg> {
         serde_json::from_slice(s.as_bytes()).ok()
     }
 
     /// The fast path into a scratch that held another message before.
-    fn fast(s: &str) -> Option<JsonTransition> {
-        let mut out = JsonTransition {
+    fn fast(s: &str) -> Option<TransitionMsg> {
+        let mut out = TransitionMsg {
             obs: vec![9.0; 3],
             action: vec![9.0],
             next_obs: vec![9.0; 40],
@@ -646,7 +647,7 @@ mod tests {
     }
 
     /// The dynamic path's reading of `data`, as `parse` falls back to it.
-    fn dynamic(dec: &crate::io::protobuf::ProtoDecoder, data: &[u8]) -> JsonTransition {
+    fn dynamic(dec: &crate::io::protobuf::ProtoDecoder, data: &[u8]) -> TransitionMsg {
         let v = dec.decode(data).unwrap();
         parse_value(Path::new("x.mcap"), "t", 0, &v).unwrap()
     }
@@ -679,7 +680,7 @@ mod tests {
             fields.push(extra);
         });
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let mut scratch = JsonTransition::default();
+        let mut scratch = TransitionMsg::default();
         for i in 0..400 {
             let writer = if i % 2 == 0 { &dec } else { &unpacked };
             let mut bytes = Vec::new();
@@ -764,7 +765,7 @@ mod tests {
     /// A `lvrep_msgs/msg/Transition` in CDR written by hand in either byte
     /// order (each field aligned to its size from the body's start), and
     /// `pad` bytes after it.
-    fn cdr_transition(big: bool, t: &JsonTransition, pad: usize) -> Vec<u8> {
+    fn cdr_transition(big: bool, t: &TransitionMsg, pad: usize) -> Vec<u8> {
         let mut body: Vec<u8> = Vec::new();
         let mut put = |bytes: [u8; 4], body: &mut Vec<u8>| {
             body.resize(body.len().next_multiple_of(4), 0);
@@ -805,12 +806,12 @@ mod tests {
     fn the_cdr_fast_path_reads_what_the_general_decoder_reads() {
         let dec = ros2_decoder(crate::dataset::mcap_log::TRANSITION_ROS2_DEF);
         assert!(dec.declares(&ROS2_FIELDS));
-        let general = |data: &[u8]| -> Option<JsonTransition> {
+        let general = |data: &[u8]| -> Option<TransitionMsg> {
             let v = dec.decode(data).ok()?;
             parse_value(Path::new("x.mcap"), "t", 0, &v).ok()
         };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let mut scratch = JsonTransition {
+        let mut scratch = TransitionMsg {
             obs: vec![9.0; 30],
             ..Default::default()
         };
@@ -819,7 +820,7 @@ mod tests {
                 let n = rng.random_range(0..most);
                 (0..n).map(|_| rng.random::<f32>() * 8.0 - 4.0).collect()
             };
-            let t = JsonTransition {
+            let t = TransitionMsg {
                 episode: rng.random(),
                 step: rng.random(),
                 obs: floats(&mut rng, 20),
@@ -856,7 +857,7 @@ mod tests {
             }
         }
         // Any non-zero byte is true, to both.
-        let mut data = cdr_transition(false, &JsonTransition::default(), 0);
+        let mut data = cdr_transition(false, &TransitionMsg::default(), 0);
         *data.last_mut().unwrap() = 7;
         parse_cdr_fast(&dec, &data, &mut scratch).unwrap();
         assert!(scratch.truncated);
