@@ -5,8 +5,8 @@
 //! - the floor: reading the file's bytes and decompressing its chunks.
 //!
 //! Then the same transitions as protobuf and CDR (ROS 2) logs (written once
-//! by `lvrep export`'s code), ours against the floor only: the Python peer
-//! reads JSON.
+//! by `lvrep export`'s code), the three ways again (the Python peer decodes
+//! them with mcap-protobuf-support and mcap-ros2-support).
 //!
 //! Writes `reports/bench/ingest.json`. `LVREP_BENCH_TRANSITIONS` sets the
 //! log size (default 1,000,000); the logs are generated once (the JSON one
@@ -141,26 +141,28 @@ fn main() {
             inputs: vec![log.clone()],
             ..Default::default()
         };
-        let (mut ours, mut floors) = (vec![], vec![]);
+        let (mut ours, mut floors, mut py) = (vec![], vec![], vec![]);
         for r in 0..3 {
             floors.push(floor(&log).0);
             let start = Instant::now();
             let report = ingest(&spec, &out_rs, &NoProgress).expect("ingest");
             ours.push(start.elapsed().as_secs_f64());
             assert_eq!(report.meta.transitions, n);
+            py.push(python_ingest(&log, &out_py));
             eprintln!(
-                "{name} repeat {r}: ours {:.3}s floor {:.3}s",
-                ours[r], floors[r]
+                "{name} repeat {r}: ours {:.3}s floor {:.3}s python {:.3}s",
+                ours[r], floors[r], py[r]
             );
         }
-        let (o, f) = (best(&ours), best(&floors));
+        let (o, f, p) = (best(&ours), best(&floors), best(&py));
         by_encoding.insert(
             name,
             serde_json::json!({
                 "file_bytes": std::fs::metadata(&log).unwrap().len(),
-                "repeats": {"ours": ours, "floor": floors},
-                "best_seconds": {"ours": o, "floor": f},
-                "transitions_per_second": n as f64 / o,
+                "repeats": {"ours": ours, "floor": floors, "python": py},
+                "best_seconds": {"ours": o, "floor": f, "python": p},
+                "transitions_per_second": {"ours": n as f64 / o, "python": n as f64 / p},
+                "speedup_vs_python": p / o,
                 "ratio_to_floor": o / f,
             }),
         );

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Python peer of `lvrep ingest` for benchmarks (transition layout, JSON MCAP).
+"""Python peer of `lvrep ingest` for benchmarks (transition layout MCAP).
 
     .venv/bin/python scripts/bench_ingest.py gen    OUT.mcap --transitions N [--expected-json OUT.json]
     .venv/bin/python scripts/bench_ingest.py ingest IN.mcap OUT.parquet
@@ -10,7 +10,9 @@ gen     writes a transition-layout MCAP: topic /lvrep/transition, message
         episodes of 1000 steps (the last one may be shorter), values exact in
         float32. With --expected-json it also writes the expected.json that
         tests/python/check_parquet.py takes (only sensible for small N).
-ingest  reads it with the mcap library + json.loads, builds Arrow arrays with
+ingest  reads a transition-layout MCAP with the mcap library (JSON messages by
+        json.loads, protobuf and ROS 2 CDR ones by mcap-protobuf-support's and
+        mcap-ros2-support's decoders), builds Arrow arrays with
         lvrep's dataset schema (FixedSizeList<Float32> obs/action/next_obs),
         sorts by (episode, step), renumbers episodes densely, and writes a
         zstd Parquet file with pyarrow, with the `lvrep.dataset` metadata.
@@ -150,23 +152,42 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+def transitions(src: Path):
+    """(fields, log_time) of every message on TOPIC: JSON by json.loads, protobuf
+    and ROS 2 CDR by the mcap-protobuf-support and mcap-ros2-support decoders."""
+    from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+    from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+
+    loads = json.loads
+    with open(src, "rb") as f:
+        reader = make_reader(f, decoder_factories=[ProtobufDecoderFactory(), Ros2DecoderFactory()])
+        encodings = {c.message_encoding for c in reader.get_summary().channels.values() if c.topic == TOPIC}
+        if encodings == {"json"}:
+            for _schema, _channel, message in reader.iter_messages(topics=[TOPIC], log_time_order=False):
+                yield loads(message.data), message.log_time
+        else:
+            for _schema, _channel, message, m in reader.iter_decoded_messages(
+                topics=[TOPIC], log_time_order=False
+            ):
+                yield {k: getattr(m, k) for k in FIELDS}, message.log_time
+
+
+FIELDS = ("episode", "step", "obs", "action", "reward", "next_obs", "terminated", "truncated")
+
+
 def cmd_ingest(src: Path, out: Path) -> int:
     episodes, steps, rewards, terms, truncs, times = [], [], [], [], [], []
     obs, act, nxt = [], [], []
-    loads = json.loads
-    with open(src, "rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages(topics=[TOPIC], log_time_order=False):
-            d = loads(message.data)
-            episodes.append(d["episode"])
-            steps.append(d["step"])
-            obs.extend(d["obs"])
-            act.extend(d["action"])
-            nxt.extend(d["next_obs"])
-            rewards.append(d["reward"])
-            terms.append(d["terminated"])
-            truncs.append(d["truncated"])
-            times.append(message.log_time)
+    for d, log_time in transitions(src):
+        episodes.append(d["episode"])
+        steps.append(d["step"])
+        obs.extend(d["obs"])
+        act.extend(d["action"])
+        nxt.extend(d["next_obs"])
+        rewards.append(d["reward"])
+        terms.append(d["terminated"])
+        truncs.append(d["truncated"])
+        times.append(log_time)
     n = len(steps)
     if n == 0:
         raise SystemExit(f"{src}: no message on {TOPIC}")
