@@ -589,6 +589,14 @@ impl<'s> ChunkPlan<'s> {
         let counted: Vec<Option<Vec<(u16, u64)>>> = chunks
             .par_iter()
             .map(|chunk| {
+                // A chunk without message indexes counts as holding none
+                // (writers flush one holding only schema and channel
+                // records when a metadata record follows them, as `lvrep
+                // collect` does): if it holds messages after all, the total
+                // below does not match and the file is read in order.
+                if chunk.message_index_offsets.is_empty() {
+                    return Some(Vec::new());
+                }
                 let indexes = summary.read_message_indexes(bytes, chunk).ok()?;
                 Some(
                     indexes
@@ -867,6 +875,71 @@ mod tests {
         assert_eq!(scan.counts, vec![2000, 2000]);
         assert_eq!(parallel.len(), 4000);
         assert_eq!(parallel, linear);
+    }
+
+    /// A chunk holding only schema and channel records (flushed by the
+    /// metadata record after them, as `lvrep collect` writes its logs) has
+    /// no message index: the file is still read chunk by chunk. A file
+    /// whose chunks hold messages without indexes is read in order.
+    #[test]
+    fn a_chunk_without_messages_does_not_stop_the_chunk_plan() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("log.mcap");
+        let mut w = McapWriter::create(&path, "test").unwrap();
+        let ch = w.add_channel("/a", "json", None).unwrap();
+        w.metadata("m", [("k".to_string(), "v".to_string())].into())
+            .unwrap();
+        for i in 0..3000u32 {
+            let msg = format!(r#"{{"i":{i},"pad":"{}"}}"#, "x".repeat(900));
+            w.write(ch, i, u64::from(i), msg.as_bytes()).unwrap();
+        }
+        w.finish().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        assert!(summary.chunk_indexes[0].message_index_offsets.is_empty());
+        let plan = ChunkPlan::new(&bytes, &path, &summary, &["/a"])
+            .expect("read chunk by chunk")
+            .unwrap();
+        assert_eq!(plan.counts, vec![3000]);
+        let mut n = 0;
+        read_topics(&path, &["/a"], &NoProgress, |_| {
+            n += 1;
+            Ok::<_, Error>(())
+        })
+        .unwrap();
+        assert_eq!(n, 3000);
+
+        // The same messages, chunked but with no message indexes at all.
+        let unindexed = dir.path().join("unindexed.mcap");
+        let mut w = mcap::WriteOptions::new()
+            .emit_message_indexes(false)
+            .chunk_size(Some(64 * 1024))
+            .create(std::io::BufWriter::new(
+                std::fs::File::create(&unindexed).unwrap(),
+            ))
+            .unwrap();
+        let id = w.add_channel(0, "/a", "json", &Default::default()).unwrap();
+        for i in 0..3000u32 {
+            let header = mcap::records::MessageHeader {
+                channel_id: id,
+                sequence: i,
+                log_time: u64::from(i),
+                publish_time: u64::from(i),
+            };
+            w.write_to_known_channel(&header, br#"{"i":1}"#).unwrap();
+        }
+        w.finish().unwrap();
+        let bytes = std::fs::read(&unindexed).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        assert!(summary.chunk_indexes.len() > 1);
+        assert!(ChunkPlan::new(&bytes, &unindexed, &summary, &["/a"]).is_none());
+        let mut n = 0;
+        read_topics(&unindexed, &["/a"], &NoProgress, |_| {
+            n += 1;
+            Ok::<_, Error>(())
+        })
+        .unwrap();
+        assert_eq!(n, 3000);
     }
 
     /// A chunk whose compressed bytes or saved CRC were damaged is an error
