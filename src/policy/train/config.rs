@@ -211,6 +211,29 @@ impl TrainConfig {
         if self.eval_episodes == 0 {
             return bad("`eval_episodes` must be at least 1".into());
         }
+        if self.critic_latent && self.algo != Algo::LvrepSac {
+            return bad("`critic_latent` applies to `algo = \"lvrep_sac\"` only".into());
+        }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A field that only one algorithm reads is an error with another.
+    #[test]
+    fn critic_latent_needs_lvrep_sac() {
+        let with = |algo| TrainConfig {
+            algo,
+            critic_latent: true,
+            ..Default::default()
+        };
+        assert!(with(Algo::LvrepSac).validate().is_ok());
+        for algo in [Algo::Bc, Algo::Sac] {
+            let e = with(algo).validate().unwrap_err().to_string();
+            assert!(e.contains("critic_latent"), "{e}");
+        }
     }
 }
