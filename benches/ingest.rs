@@ -76,6 +76,34 @@ fn python_ingest(log: &Path, out: &Path) -> f64 {
     v["seconds"].as_f64().expect("seconds")
 }
 
+/// Seconds of `repeats` tries at `log`, each running (floor, ours, Python)
+/// back to back: (ours, floors, python), and the floor's uncompressed bytes.
+fn tries(log: &Path, n: u64, repeats: usize, label: &str) -> (Vec<f64>, Vec<f64>, Vec<f64>, u64) {
+    let data = log.parent().expect("the log's folder");
+    let (out_rs, out_py) = (data.join("ours.parquet"), data.join("python.parquet"));
+    let spec = IngestSpec {
+        inputs: vec![log.to_path_buf()],
+        ..Default::default()
+    };
+    let (mut ours, mut floors, mut py) = (vec![], vec![], vec![]);
+    let mut uncompressed = 0;
+    for r in 0..repeats {
+        let (f, u) = floor(log);
+        floors.push(f);
+        uncompressed = u;
+        let start = Instant::now();
+        let report = ingest(&spec, &out_rs, &NoProgress).expect("ingest");
+        ours.push(start.elapsed().as_secs_f64());
+        assert_eq!(report.meta.transitions, n);
+        py.push(python_ingest(log, &out_py));
+        eprintln!(
+            "{label}repeat {r}: ours {:.3}s floor {:.3}s python {:.3}s",
+            ours[r], floors[r], py[r]
+        );
+    }
+    (ours, floors, py, uncompressed)
+}
+
 fn best(xs: &[f64]) -> f64 {
     xs.iter().cloned().fold(f64::INFINITY, f64::min)
 }
@@ -100,35 +128,14 @@ fn main() {
         assert!(st.success());
     }
     let file_bytes = std::fs::metadata(&log).unwrap().len();
-    let out_rs = data.join("ours.parquet");
-    let out_py = data.join("python.parquet");
-    let spec = IngestSpec {
-        inputs: vec![log.clone()],
-        ..Default::default()
-    };
     // This VM's wall times swing by 2× within minutes (the host's load),
     // so each side gets several tries, its best counts, and the three are
     // also compared try by try (each try runs them back to back).
-    let repeats = 5;
-    let (mut ours, mut floors, mut py) = (vec![], vec![], vec![]);
-    let mut uncompressed = 0;
-    for r in 0..repeats {
-        let (f, u) = floor(&log);
-        floors.push(f);
-        uncompressed = u;
-        let start = Instant::now();
-        let report = ingest(&spec, &out_rs, &NoProgress).expect("ingest");
-        ours.push(start.elapsed().as_secs_f64());
-        assert_eq!(report.meta.transitions, n);
-        py.push(python_ingest(&log, &out_py));
-        eprintln!(
-            "repeat {r}: ours {:.3}s floor {:.3}s python {:.3}s",
-            ours[r], floors[r], py[r]
-        );
-    }
+    let (ours, floors, py, uncompressed) = tries(&log, n, 5, "");
     // The other encodings: the same rows, exported from our Parquet file.
     let mut by_encoding = serde_json::Map::new();
-    let (meta, rows) = lvrep::dataset::parquet::load(&out_rs).expect("load our dataset");
+    let (meta, rows) =
+        lvrep::dataset::parquet::load(&data.join("ours.parquet")).expect("load our dataset");
     for encoding in [Encoding::Protobuf, Encoding::Cdr] {
         let name = encoding.to_string();
         let log = data.join(format!("transitions-{n}-{name}.mcap"));
@@ -137,23 +144,7 @@ fn main() {
             let stride = std::num::NonZeroU64::MIN;
             export(&log, encoding, &meta, "bench", &rows, stride).expect("export");
         }
-        let spec = IngestSpec {
-            inputs: vec![log.clone()],
-            ..Default::default()
-        };
-        let (mut ours, mut floors, mut py) = (vec![], vec![], vec![]);
-        for r in 0..3 {
-            floors.push(floor(&log).0);
-            let start = Instant::now();
-            let report = ingest(&spec, &out_rs, &NoProgress).expect("ingest");
-            ours.push(start.elapsed().as_secs_f64());
-            assert_eq!(report.meta.transitions, n);
-            py.push(python_ingest(&log, &out_py));
-            eprintln!(
-                "{name} repeat {r}: ours {:.3}s floor {:.3}s python {:.3}s",
-                ours[r], floors[r], py[r]
-            );
-        }
+        let (ours, floors, py, _) = tries(&log, n, 3, &format!("{name} "));
         let (o, f, p) = (best(&ours), best(&floors), best(&py));
         by_encoding.insert(
             name,
