@@ -152,6 +152,9 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+FIELDS = ("episode", "step", "obs", "action", "reward", "next_obs", "terminated", "truncated")
+
+
 def transitions(src: Path):
     """(fields, log_time) of every message on TOPIC: JSON by json.loads, protobuf
     and ROS 2 CDR by the mcap-protobuf-support and mcap-ros2-support decoders."""
@@ -171,8 +174,6 @@ def transitions(src: Path):
             ):
                 yield {k: getattr(m, k) for k in FIELDS}, message.log_time
 
-
-FIELDS = ("episode", "step", "obs", "action", "reward", "next_obs", "terminated", "truncated")
 
 
 def cmd_ingest(src: Path, out: Path) -> int:

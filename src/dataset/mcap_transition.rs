@@ -183,7 +183,7 @@ const ROS2_FIELDS: [FlatField<'static>; 8] = [
 /// Reads a message of [`ROS2_FIELDS`] into `out`, its arrays reused;
 /// `None` where the general decoder would fail (it then names the error).
 fn parse_cdr_fast(dec: &Ros2Decoder, data: &[u8], out: &mut TransitionMsg) -> Option<()> {
-    let mut c = dec.cursor(data)?;
+    let mut c = dec.flat_reader(data)?;
     out.episode = c.u32()?;
     out.step = c.u32()?;
     c.f32_seq(&mut out.obs)?;

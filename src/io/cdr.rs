@@ -85,7 +85,7 @@ impl Ros2Decoder {
 
     /// Whether the top-level type has exactly `fields`, in order, each a
     /// single primitive or an unbounded sequence of one: then a
-    /// [`Cursor`] reads its messages field by field, as
+    /// [`FlatReader`] reads its messages field by field, as
     /// [`Ros2Decoder::decode`] does, without building a [`Value`].
     pub fn declares(&self, fields: &[FlatField<'_>]) -> bool {
         self.types.first().is_some_and(|t| {
@@ -102,10 +102,10 @@ impl Ros2Decoder {
         })
     }
 
-    /// A cursor at the first field of one message (after its header);
+    /// A reader at the first field of one message (after its header);
     /// `None` for a header [`Ros2Decoder::decode`] rejects.
-    pub fn cursor<'a>(&self, data: &'a [u8]) -> Option<Cursor<'a>> {
-        body_reader(data).ok().map(Cursor)
+    pub fn flat_reader<'a>(&self, data: &'a [u8]) -> Option<FlatReader<'a>> {
+        body_reader(data).ok().map(FlatReader)
     }
 
     fn decode_message(&self, data: &[u8]) -> Result<Value, DecodeError> {
@@ -260,9 +260,9 @@ fn body_reader(data: &[u8]) -> Result<Reader<'_>, DecodeError> {
 /// One message's fields read in order, each as [`Ros2Decoder::decode`]
 /// reads it (alignment, byte order, a sequence's count checked against
 /// the bytes left); `None` where decode would fail.
-pub struct Cursor<'a>(Reader<'a>);
+pub struct FlatReader<'a>(Reader<'a>);
 
-impl Cursor<'_> {
+impl FlatReader<'_> {
     pub fn u32(&mut self) -> Option<u32> {
         self.0.u32().ok()
     }

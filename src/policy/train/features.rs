@@ -263,12 +263,13 @@ impl super::sac::CriticInput for FeatureMap {
         act: Tensor<2>,
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> (Tensor<2>, Tensor<2>) {
-        if !self.latent_input {
-            return self.phi_drawing(obs, act, rng);
-        }
         let noise = self.noise(obs.dims()[0], rng);
         let (phi, r_hat, z) = self.phi_latent(obs, act, noise);
-        (Tensor::cat(vec![phi, z], 1), r_hat)
+        if self.latent_input {
+            (Tensor::cat(vec![phi, z], 1), r_hat)
+        } else {
+            (phi, r_hat)
+        }
     }
 
     /// b of the input's φ (its first m columns).
