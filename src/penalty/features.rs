@@ -41,6 +41,130 @@ pub enum FeatureMode {
     MonteCarlo,
 }
 
+/// The closed-form features of one row at a time, computed so that each
+/// feature's two sums (ωᵢᵀμ + bᵢ and Σⱼ (ωᵢⱼσⱼ)²) run over j = 0, 1, … in
+/// order, as a loop per feature adds them, while a block of features
+/// advances together (j outside, the block inside, ω transposed so a
+/// block's weights at one j are adjacent): the sums become independent
+/// chains the CPU runs side by side in vector registers, not one long chain
+/// of dependent additions. Same additions in the same order (and no fused
+/// multiply-add, which Rust never forms by itself): the same bits as the
+/// loop per feature on every instruction set (tested), several times
+/// faster.
+struct ClosedForm {
+    /// ωᵀ, d_z × `width`, the features padded to whole blocks of the
+    /// widest kernel with zero weights (computed and dropped).
+    omega_t: Vec<f64>,
+    /// b, padded the same way.
+    bias: Vec<f64>,
+    width: usize,
+    scale: f64,
+}
+
+/// The vector instructions a [`ClosedForm`] row runs on, with a block of
+/// features sized to keep its 2 × block running sums in registers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Simd {
+    /// SSE2, every x86-64 (and any other target): 8 features, 8 registers.
+    Baseline,
+    /// AVX2: 16 features, 8 of 16 registers.
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    /// AVX-512: 32 features, 8 of 32 registers.
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+impl Simd {
+    /// The widest this CPU has.
+    fn best() -> Simd {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Simd::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Simd::Avx2;
+            }
+        }
+        Simd::Baseline
+    }
+}
+
+/// Features per block of the widest kernel ([`Simd::Avx512`]).
+const WIDEST_BLOCK: usize = 32;
+
+impl ClosedForm {
+    fn new(p: &RffParams) -> ClosedForm {
+        let (m, d) = (p.num_features(), p.latent_dim);
+        let width = m.div_ceil(WIDEST_BLOCK) * WIDEST_BLOCK;
+        let mut omega_t = vec![0.0; width * d];
+        for (i, w) in p.omega.chunks_exact(d).enumerate() {
+            for (j, &w) in w.iter().enumerate() {
+                omega_t[j * width + i] = w;
+            }
+        }
+        let mut bias = p.bias.clone();
+        bias.resize(width, 0.0);
+        ClosedForm {
+            omega_t,
+            bias,
+            width,
+            scale: p.scale(),
+        }
+    }
+
+    /// φ of the row (μ, σ) into `out` (m values) on `simd`'s instructions.
+    fn row(&self, simd: Simd, mu: &[f32], sigma: &[f32], out: &mut [f64]) {
+        match simd {
+            Simd::Baseline => self.blocks::<8>(mu, sigma, out),
+            // SAFETY: `Simd::best` picks these only where the CPU has them
+            // (and the tests only where it does).
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx2 => unsafe { self.avx2(mu, sigma, out) },
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx512 => unsafe { self.avx512(mu, sigma, out) },
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn avx2(&self, mu: &[f32], sigma: &[f32], out: &mut [f64]) {
+        self.blocks::<16>(mu, sigma, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn avx512(&self, mu: &[f32], sigma: &[f32], out: &mut [f64]) {
+        self.blocks::<WIDEST_BLOCK>(mu, sigma, out)
+    }
+
+    /// The row in blocks of `N` features (`N` divides [`WIDEST_BLOCK`]);
+    /// inlined into each caller, so compiled for its instructions.
+    #[inline(always)]
+    fn blocks<const N: usize>(&self, mu: &[f32], sigma: &[f32], out: &mut [f64]) {
+        for (b, out) in out.chunks_mut(N).enumerate() {
+            let first = b * N;
+            let mut phase: [f64; N] = std::array::from_fn(|k| self.bias[first + k]);
+            let mut var = [0.0; N];
+            for (j, (&mj, &sj)) in mu.iter().zip(sigma).enumerate() {
+                let (mj, sj) = (f64::from(mj), f64::from(sj));
+                let w: &[f64; N] = self.omega_t[j * self.width + first..][..N]
+                    .try_into()
+                    .expect("blocks of N within the padded width");
+                for k in 0..N {
+                    phase[k] += w[k] * mj;
+                    let ws = w[k] * sj;
+                    var[k] += ws * ws;
+                }
+            }
+            for ((o, &p), &v) in out.iter_mut().zip(&phase).zip(&var) {
+                *o = self.scale * (-0.5 * v).exp() * p.cos();
+            }
+        }
+    }
+}
+
 /// The random features' parameters: ω (m × d_z) and b (m), drawn once from
 /// a seed and stored with the penalty.
 #[derive(Debug, Clone, PartialEq)]
@@ -247,26 +371,18 @@ impl RffParams {
         }
     }
 
-    /// φᵢ = √(2/m) exp(−½ Σⱼ ωᵢⱼ² σⱼ²) cos(ωᵢᵀμ + bᵢ) for every row (n × m).
+    /// φᵢ = √(2/m) exp(−½ Σⱼ ωᵢⱼ² σⱼ²) cos(ωᵢᵀμ + bᵢ) for every row (n × m),
+    /// by [`ClosedForm`].
     pub fn closed_form(&self, g: &Gaussians<'_>) -> Result<Mat<f64>> {
+        self.closed_form_by(g, Simd::best())
+    }
+
+    fn closed_form_by(&self, g: &Gaussians<'_>, simd: Simd) -> Result<Mat<f64>> {
         self.check_dim(g)?;
-        let scale = self.scale();
+        let k = ClosedForm::new(self);
         Ok(self.per_row(g, |r, out| {
             let (mu, sigma) = g.row(r);
-            for (i, (o, w)) in out
-                .iter_mut()
-                .zip(self.omega.chunks_exact(self.latent_dim))
-                .enumerate()
-            {
-                let mut phase = self.bias[i];
-                let mut var = 0.0;
-                for ((&w, &m), &s) in w.iter().zip(mu).zip(sigma) {
-                    phase += w * f64::from(m);
-                    let ws = w * f64::from(s);
-                    var += ws * ws;
-                }
-                *o = scale * (-0.5 * var).exp() * phase.cos();
-            }
+            k.row(simd, mu, sigma, out);
         }))
     }
 
@@ -366,6 +482,60 @@ mod tests {
     }
 
     /// The closed form is the expectation of the Monte Carlo feature: over
+    /// The blocked closed form gives, to the bit, what one loop per feature
+    /// gives (the formula as written), on every kernel this CPU runs, for m
+    /// below, at and across the block sizes and a d_z of 1 and of the
+    /// paper's 256.
+    #[test]
+    fn closed_form_is_the_per_feature_sum_to_the_bit() {
+        for (m, d, n) in [
+            (1, 1, 3),
+            (31, 5, 4),
+            (32, 3, 2),
+            (100, 7, 9),
+            (256, 256, 5),
+        ] {
+            let p = RffParams::new(m, d, 1.7, 4).unwrap();
+            let (mean, std) = gaussians(n, d, 9);
+            let g = Gaussians::new(&mean, &std, d).unwrap();
+            let mut kernels = vec![Simd::Baseline];
+            #[cfg(target_arch = "x86_64")]
+            {
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    kernels.push(Simd::Avx2);
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    kernels.push(Simd::Avx512);
+                }
+            }
+            let got: Vec<_> = kernels
+                .iter()
+                .map(|&k| (k, p.closed_form_by(&g, k).unwrap()))
+                .collect();
+            let scale = (2.0 / m as f64).sqrt();
+            for r in 0..n {
+                let (mu, sigma) = g.row(r);
+                for i in 0..m {
+                    let w = &p.omega[i * d..(i + 1) * d];
+                    let (mut phase, mut var) = (p.bias[i], 0.0);
+                    for j in 0..d {
+                        phase += w[j] * f64::from(mu[j]);
+                        let ws = w[j] * f64::from(sigma[j]);
+                        var += ws * ws;
+                    }
+                    let want = scale * (-0.5 * var).exp() * phase.cos();
+                    for (k, got) in &got {
+                        assert_eq!(
+                            got[(r, i)].to_bits(),
+                            want.to_bits(),
+                            "{k:?}: m {m} d {d} row {r} feature {i}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
     /// 20 000 draws (20 000 rows, each its own noise stream) each feature's
     /// average lies within
     /// 5 standard errors of it (the CLT; the per-feature standard deviation
