@@ -8,6 +8,7 @@ pub mod dataset;
 pub mod env;
 pub mod io;
 pub mod model;
+pub mod optim;
 pub mod penalty;
 pub mod pipeline;
 pub mod policy;

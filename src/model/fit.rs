@@ -17,7 +17,7 @@ use std::collections::BTreeSet;
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -284,11 +284,7 @@ fn fit_on_this_thread(
         &mut rng(config.seed, stream::INIT),
         &device,
     );
-    let mut optim = AdamConfig::new()
-        .with_beta_1(config.adam_beta1 as f32)
-        .with_beta_2(config.adam_beta2 as f32)
-        .with_epsilon(config.adam_eps as f32)
-        .init();
+    let mut optim = crate::optim::FusedAdam::of(config).init();
     let baselines = (!val_rows.is_empty()).then(|| baselines(data, &val_rows, &stats));
 
     let batch = config.batch_size.min(train_rows.len());

@@ -9,7 +9,7 @@
 //! penalty's.
 
 use burn::module::{Module, Param};
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
@@ -39,11 +39,7 @@ impl LatentTrainer {
             model: model.clone(),
             target: online.clone().no_grad(),
             online,
-            optim: AdamConfig::new()
-                .with_beta_1(c.adam_beta1 as f32)
-                .with_beta_2(c.adam_beta2 as f32)
-                .with_epsilon(c.adam_eps as f32)
-                .init(),
+            optim: crate::optim::FusedAdam::of(c).init(),
             rng,
             device: device.clone(),
         }

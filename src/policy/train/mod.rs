@@ -27,7 +27,7 @@ mod tests;
 use std::borrow::Cow;
 use std::time::Instant;
 
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -420,9 +420,13 @@ pub(crate) fn scalar(t: Tensor<1>) -> Result<f64> {
         .map_or(f64::NAN, |&x| f64::from(x)))
 }
 
-pub(crate) fn adam() -> AdamConfig {
+pub(crate) fn adam() -> crate::optim::FusedAdam {
     // PyTorch's defaults (burn's own ε is 1e-5).
-    AdamConfig::new().with_epsilon(1e-8)
+    crate::optim::FusedAdam {
+        beta_1: 0.9,
+        beta_2: 0.999,
+        epsilon: 1e-8,
+    }
 }
 
 /// Running means of the logged quantities between curve rows.
