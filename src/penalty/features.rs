@@ -481,7 +481,6 @@ mod tests {
         assert!(c.omega.iter().zip(w).all(|(c, a)| *c == a * 0.5));
     }
 
-    /// The closed form is the expectation of the Monte Carlo feature: over
     /// The blocked closed form gives, to the bit, what one loop per feature
     /// gives (the formula as written), on every kernel this CPU runs, for m
     /// below, at and across the block sizes and a d_z of 1 and of the
@@ -536,6 +535,7 @@ mod tests {
         }
     }
 
+    /// The closed form is the expectation of the Monte Carlo feature: over
     /// 20 000 draws (20 000 rows, each its own noise stream) each feature's
     /// average lies within
     /// 5 standard errors of it (the CLT; the per-feature standard deviation
