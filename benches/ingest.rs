@@ -76,11 +76,15 @@ fn python_ingest(log: &Path, out: &Path) -> f64 {
     v["seconds"].as_f64().expect("seconds")
 }
 
+/// Our ingest's output in the data folder (the source of the other
+/// encodings' logs).
+const OURS: &str = "ours.parquet";
+
 /// Seconds of `repeats` tries at `log`, each running (floor, ours, Python)
 /// back to back: (ours, floors, python), and the floor's uncompressed bytes.
 fn tries(log: &Path, n: u64, repeats: usize, label: &str) -> (Vec<f64>, Vec<f64>, Vec<f64>, u64) {
     let data = log.parent().expect("the log's folder");
-    let (out_rs, out_py) = (data.join("ours.parquet"), data.join("python.parquet"));
+    let (out_rs, out_py) = (data.join(OURS), data.join("python.parquet"));
     let spec = IngestSpec {
         inputs: vec![log.to_path_buf()],
         ..Default::default()
@@ -134,8 +138,7 @@ fn main() {
     let (ours, floors, py, uncompressed) = tries(&log, n, 5, "");
     // The other encodings: the same rows, exported from our Parquet file.
     let mut by_encoding = serde_json::Map::new();
-    let (meta, rows) =
-        lvrep::dataset::parquet::load(&data.join("ours.parquet")).expect("load our dataset");
+    let (meta, rows) = lvrep::dataset::parquet::load(&data.join(OURS)).expect("load our dataset");
     for encoding in [Encoding::Protobuf, Encoding::Cdr] {
         let name = encoding.to_string();
         let log = data.join(format!("transitions-{n}-{name}.mcap"));

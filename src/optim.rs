@@ -18,6 +18,17 @@ pub struct FusedAdam {
     pub epsilon: f32,
 }
 
+/// PyTorch's defaults (burn's own ε is 1e-5).
+impl Default for FusedAdam {
+    fn default() -> Self {
+        FusedAdam {
+            beta_1: 0.9,
+            beta_2: 0.999,
+            epsilon: 1e-8,
+        }
+    }
+}
+
 impl FusedAdam {
     /// The latent model's Adam, from its config.
     pub fn of(c: &crate::model::config::ModelConfig) -> FusedAdam {

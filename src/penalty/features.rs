@@ -76,18 +76,24 @@ enum Simd {
 }
 
 impl Simd {
-    /// The widest this CPU has.
-    fn best() -> Simd {
+    /// Every kernel this CPU runs, narrowest first.
+    fn available() -> Vec<Simd> {
+        let mut out = vec![Simd::Baseline];
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                return Simd::Avx512;
-            }
             if std::arch::is_x86_feature_detected!("avx2") {
-                return Simd::Avx2;
+                out.push(Simd::Avx2);
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                out.push(Simd::Avx512);
             }
         }
-        Simd::Baseline
+        out
+    }
+
+    /// The widest this CPU runs.
+    fn best() -> Simd {
+        Simd::available().pop().unwrap_or(Simd::Baseline)
     }
 }
 
@@ -118,8 +124,8 @@ impl ClosedForm {
     fn row(&self, simd: Simd, mu: &[f32], sigma: &[f32], out: &mut [f64]) {
         match simd {
             Simd::Baseline => self.blocks::<8>(mu, sigma, out),
-            // SAFETY: `Simd::best` picks these only where the CPU has them
-            // (and the tests only where it does).
+            // SAFETY: `Simd::available` lists these only where the CPU has
+            // them.
             #[cfg(target_arch = "x86_64")]
             Simd::Avx2 => unsafe { self.avx2(mu, sigma, out) },
             #[cfg(target_arch = "x86_64")]
@@ -497,19 +503,9 @@ mod tests {
             let p = RffParams::new(m, d, 1.7, 4).unwrap();
             let (mean, std) = gaussians(n, d, 9);
             let g = Gaussians::new(&mean, &std, d).unwrap();
-            let mut kernels = vec![Simd::Baseline];
-            #[cfg(target_arch = "x86_64")]
-            {
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    kernels.push(Simd::Avx2);
-                }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    kernels.push(Simd::Avx512);
-                }
-            }
-            let got: Vec<_> = kernels
-                .iter()
-                .map(|&k| (k, p.closed_form_by(&g, k).unwrap()))
+            let got: Vec<_> = Simd::available()
+                .into_iter()
+                .map(|k| (k, p.closed_form_by(&g, k).unwrap()))
                 .collect();
             let scale = (2.0 / m as f64).sqrt();
             for r in 0..n {

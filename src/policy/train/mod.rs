@@ -420,15 +420,6 @@ pub(crate) fn scalar(t: Tensor<1>) -> Result<f64> {
         .map_or(f64::NAN, |&x| f64::from(x)))
 }
 
-pub(crate) fn adam() -> crate::optim::FusedAdam {
-    // PyTorch's defaults (burn's own ε is 1e-5).
-    crate::optim::FusedAdam {
-        beta_1: 0.9,
-        beta_2: 0.999,
-        epsilon: 1e-8,
-    }
-}
-
 /// Running means of the logged quantities between curve rows.
 #[derive(Default)]
 struct Window {
@@ -712,7 +703,7 @@ impl Trainer<'_> {
 
     fn bc(&mut self, task: &dyn crate::progress::Task, started: Instant) -> Result<TrainOutput> {
         let c = self.config;
-        let mut opt = adam().init();
+        let mut opt = crate::optim::FusedAdam::default().init();
         let (mut curve, mut best, mut window) = (Vec::new(), None, Window::default());
         for s in 1..=c.steps {
             if interrupted() {

@@ -10,8 +10,9 @@ use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 
 use super::nets::{ActorNet, Critics, LogAlpha};
-use super::{Batch, Frame, Result, adam, normals, scalar};
+use super::{Batch, Frame, Result, normals, scalar};
 use crate::model::elbo::matrix;
+use crate::optim::FusedAdam;
 
 /// What the critics read of (s, a).
 pub trait CriticInput {
@@ -96,9 +97,9 @@ impl Sac {
             target: critics.frozen(),
             critics,
             log_alpha: LogAlpha::new(init_temperature, device),
-            actor_opt: adam().init(),
-            critic_opt: adam().init(),
-            alpha_opt: adam().init(),
+            actor_opt: FusedAdam::default().init(),
+            critic_opt: FusedAdam::default().init(),
+            alpha_opt: FusedAdam::default().init(),
         }
     }
 
