@@ -319,15 +319,23 @@ fn online_bad_input_is_exit_code_1() {
 /// `--algo lvrep` (the paper's Algorithm 1): the latent model trains from
 /// the first learning step (its ELBO and the bonus are on the curve), and a
 /// run stopped at a checkpoint and continued is the run that went straight
-/// through, the latent model's state and Σ included.
+/// through, the latent model's state and Σ included. The same with critics
+/// that learn their random features (`learn_features`: their ω and b are in
+/// the checkpoint), which is another run (its actor differs).
 #[test]
 fn online_lvrep_trains_its_latent_model_and_resumes_to_the_same_bits() {
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path();
+    let (fixed, learned) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    lvrep_run_resumes(fixed.path(), "");
+    lvrep_run_resumes(learned.path(), "learn_features = true\n");
+    let actor = |d: &Path| std::fs::read(d.join("a/policy/actor.safetensors")).unwrap();
+    assert!(actor(fixed.path()) != actor(learned.path()));
+}
+
+fn lvrep_run_resumes(dir: &Path, extra: &str) {
     std::fs::write(
         dir.join("online.toml"),
         format!(
-            "{CONFIG}sigma_refresh_every = 30\nfeature_updates_per_step = 2\n\
+            "{CONFIG}sigma_refresh_every = 30\nfeature_updates_per_step = 2\n{extra}\
              [model]\nhidden = [16]\nlatent_dim = 8\n[penalty]\nnum_features = 16\n"
         ),
     )

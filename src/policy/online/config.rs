@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::{Error, Result};
-use crate::model::ModelConfig;
+use crate::model::{LatentKind, ModelConfig};
 use crate::penalty::PenaltyConfig;
 
 /// What `online` trains.
@@ -88,6 +88,11 @@ pub struct OnlineConfig {
     /// `lvrep`: the weight of b in the reward, r + w·b. Default 1.0 (b
     /// already carries the penalty's α).
     pub bonus_weight: f64,
+    /// `lvrep`: the critics learn their own random features of the latent
+    /// (`train`'s `learn_features`: ω and b start at the penalty's and are
+    /// trained by the critic's loss; b stays the fixed φ's). Needs a
+    /// Gaussian latent. Default false (the paper's fixed features).
+    pub learn_features: bool,
 }
 
 impl Default for OnlineConfig {
@@ -117,6 +122,7 @@ impl Default for OnlineConfig {
             latent_tau: 0.005,
             sigma_refresh_every: 1000,
             bonus_weight: 1.0,
+            learn_features: false,
         }
     }
 }
@@ -169,6 +175,11 @@ impl OnlineConfig {
                 .validate()
                 .map_err(|e| Error::Config(format!("`penalty`: {e}")))?;
         }
+        if self.learn_features
+            && (self.algo != OnlineAlgo::Lvrep || self.model.kind != LatentKind::Gaussian)
+        {
+            return bad("`learn_features` needs `algo = \"lvrep\"` with a Gaussian latent".into());
+        }
         for (name, v) in [
             ("gamma", self.gamma),
             ("tau", self.tau),
@@ -184,5 +195,32 @@ impl OnlineConfig {
             return bad(format!("`target_entropy` must be finite (got {t})"));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `learn_features` is refused where there are no random features to
+    /// learn: plain SAC, or a categorical latent.
+    #[test]
+    fn learned_features_need_lvrep_with_a_gaussian_latent() {
+        let lvrep = OnlineConfig {
+            algo: OnlineAlgo::Lvrep,
+            learn_features: true,
+            ..Default::default()
+        };
+        assert!(lvrep.validate().is_ok());
+        let sac = OnlineConfig {
+            algo: OnlineAlgo::Sac,
+            ..lvrep.clone()
+        };
+        let mut categorical = lvrep.clone();
+        categorical.model.kind = LatentKind::Categorical;
+        for c in [sac, categorical] {
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains("learn_features"), "{e}");
+        }
     }
 }

@@ -48,7 +48,7 @@ use crate::env::{Env, EnvError, EnvId, EnvSpec};
 use crate::model::elbo::matrix;
 use crate::model::net::{Dims, Networks};
 use crate::model::{LatentKind, LatentModel, Normaliser};
-use crate::penalty::Penalty;
+use crate::penalty::{Penalty, RffParams};
 use crate::policy::train::features::FeatureMap;
 use crate::policy::train::latent::LatentTrainer;
 use crate::policy::train::nets::{ActorNet, Critics};
@@ -192,6 +192,8 @@ struct Latent {
     /// Whether Σ is of the current target network (refreshed since its
     /// last update), so a checkpoint need not refresh it again.
     current: bool,
+    /// The config's `learn_features`: the critics' input is [φ, μ, σ²].
+    learned_features: bool,
 }
 
 impl Latent {
@@ -230,12 +232,13 @@ impl Latent {
             &crate::progress::NoProgress,
         )
         .map_err(train::Error::from)?;
-        let features = FeatureMap::new(&model, &penalty, device)?;
+        let features = FeatureMap::new(&model, &penalty, device)?.with_learned(c.learn_features)?;
         Ok(Latent {
             trainer,
             penalty,
             features,
             current: false,
+            learned_features: c.learn_features,
         })
     }
 
@@ -250,7 +253,8 @@ impl Latent {
             &crate::progress::NoProgress,
         )
         .map_err(train::Error::from)?;
-        self.features = FeatureMap::new(&m, &self.penalty, device)?;
+        self.features =
+            FeatureMap::new(&m, &self.penalty, device)?.with_learned(self.learned_features)?;
         self.current = true;
         Ok(())
     }
@@ -432,6 +436,14 @@ impl<'a> Run<'a> {
         let critics = state::with_ids(
             match config.algo {
                 OnlineAlgo::Sac => Critics::on_input(od + ad, h, &mut critic_rng, &device),
+                OnlineAlgo::Lvrep if config.learn_features => {
+                    // The random features the penalty will draw when
+                    // learning starts (they depend on the config alone).
+                    let p = RffParams::from_config(&config.penalty, config.model.z_dim())
+                        .map_err(train::Error::from)?;
+                    let start = train::features::learned_start(&p, &device);
+                    Critics::on_learned_features(&start, h, &mut critic_rng, &device)
+                }
                 OnlineAlgo::Lvrep => {
                     Critics::on_features(feature_dim(config), h, &mut critic_rng, &device)
                 }

@@ -83,6 +83,14 @@ pub struct TrainConfig {
     /// z to a learned layer in its critic; b stays φᵀΣ⁻¹φ. Not the paper's
     /// critic (an MLP on φ alone). Default false.
     pub critic_latent: bool,
+    /// `lvrep_sac`: each critic learns its own random features of the
+    /// latent, φ_θ = √(2/m) exp(−½ σ²(ω⊙ω)ᵀ) ⊙ cos(μωᵀ + b) from the
+    /// prior's μ and σ², ω and b starting at the penalty's (so at the start
+    /// φ_θ = φ) and trained by the critic's loss, as public LV-Rep code
+    /// trains the layer its critic puts on samples of z; b stays the fixed
+    /// φ's φᵀΣ⁻¹φ. Needs a Gaussian latent; not with `critic_latent`.
+    /// Default false (the paper's fixed features).
+    pub learn_features: bool,
     /// `model_rollouts`: steps of each rollout. Default 5.
     pub rollout_horizon: usize,
     /// `model_rollouts`: dataset states each rollout round starts from.
@@ -137,6 +145,7 @@ impl Default for TrainConfig {
             penalty_weight: 1.0,
             bc_weight: 0.0,
             critic_latent: false,
+            learn_features: false,
             rollout_horizon: 5,
             rollout_batch: 1000,
             rollout_every: 250,
@@ -183,6 +192,14 @@ impl TrainConfig {
                 return bad(format!("`{name}` must be in [0, 1] (got {v})"));
             }
         }
+        if !(self.bc_weight.is_finite() && self.bc_weight >= 0.0) {
+            return bad(format!("`bc_weight` must be ≥ 0 (got {})", self.bc_weight));
+        }
+        if self.bc_weight > 0.0 && self.algo == Algo::Bc {
+            return bad(
+                "`bc_weight` weighs the behaviour term of `sac`'s and `lvrep_sac`'s actor; `bc` is behaviour cloning alone".into(),
+            );
+        }
         if !(self.penalty_weight.is_finite() && self.penalty_weight >= 0.0) {
             return bad(format!(
                 "`penalty_weight` must be ≥ 0 (got {})",
@@ -211,8 +228,18 @@ impl TrainConfig {
         if self.eval_episodes == 0 {
             return bad("`eval_episodes` must be at least 1".into());
         }
-        if self.critic_latent && self.algo != Algo::LvrepSac {
-            return bad("`critic_latent` applies to `algo = \"lvrep_sac\"` only".into());
+        for (name, on) in [
+            ("critic_latent", self.critic_latent),
+            ("learn_features", self.learn_features),
+        ] {
+            if on && self.algo != Algo::LvrepSac {
+                return bad(format!("`{name}` applies to `algo = \"lvrep_sac\"` only"));
+            }
+        }
+        if self.critic_latent && self.learn_features {
+            return bad(
+                "`critic_latent` and `learn_features` are two critic inputs: pick one".into(),
+            );
         }
         Ok(())
     }
@@ -224,16 +251,48 @@ mod tests {
 
     /// A field that only one algorithm reads is an error with another.
     #[test]
-    fn critic_latent_needs_lvrep_sac() {
-        let with = |algo| TrainConfig {
+    fn critic_inputs_need_lvrep_sac() {
+        let with = |algo, latent, learned| TrainConfig {
             algo,
-            critic_latent: true,
+            critic_latent: latent,
+            learn_features: learned,
             ..Default::default()
         };
-        assert!(with(Algo::LvrepSac).validate().is_ok());
-        for algo in [Algo::Bc, Algo::Sac] {
-            let e = with(algo).validate().unwrap_err().to_string();
-            assert!(e.contains("critic_latent"), "{e}");
+        for (latent, learned, name) in [
+            (true, false, "critic_latent"),
+            (false, true, "learn_features"),
+        ] {
+            assert!(with(Algo::LvrepSac, latent, learned).validate().is_ok());
+            for algo in [Algo::Bc, Algo::Sac] {
+                let e = with(algo, latent, learned)
+                    .validate()
+                    .unwrap_err()
+                    .to_string();
+                assert!(e.contains(name), "{e}");
+            }
+        }
+        let e = with(Algo::LvrepSac, true, true)
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("pick one"), "{e}");
+    }
+
+    /// `bc_weight` is a weight (≥ 0) of the SAC actors' behaviour term:
+    /// refused with `bc`, which would ignore it.
+    #[test]
+    fn bc_weight_is_a_weight_of_the_sac_actors() {
+        let with = |algo, bc_weight| TrainConfig {
+            algo,
+            bc_weight,
+            ..Default::default()
+        };
+        assert!(with(Algo::Sac, 0.4).validate().is_ok());
+        assert!(with(Algo::LvrepSac, 0.4).validate().is_ok());
+        assert!(with(Algo::Bc, 0.0).validate().is_ok());
+        for (algo, w) in [(Algo::Bc, 0.4), (Algo::Sac, -1.0), (Algo::Sac, f64::NAN)] {
+            let e = with(algo, w).validate().unwrap_err().to_string();
+            assert!(e.contains("bc_weight"), "{e}");
         }
     }
 }

@@ -16,13 +16,14 @@
 //! The latent model's parameters are frozen (`no_grad`): gradients reach
 //! the action input only.
 
-use burn::module::Module;
+use burn::module::{Module, Param};
+use burn::nn::Linear;
 use burn::tensor::activation::softmax;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::model::elbo::{self, Latent};
 use crate::model::{LatentKind, LatentModel, ModelConfig};
-use crate::penalty::{FeatureMode, Penalty, PenaltyForm};
+use crate::penalty::{FeatureMode, Penalty, PenaltyForm, RffParams};
 
 use super::{Error, Result};
 
@@ -36,6 +37,28 @@ struct Rff {
     bias: Tensor<2>,
     scale: f64,
     mode: FeatureMode,
+}
+
+/// ωᵀ `[d_z, m]` row-major, in f32.
+fn omega_t(p: &RffParams) -> Vec<f32> {
+    let (dz, m, omega) = (p.latent_dim(), p.num_features(), p.omega());
+    (0..dz)
+        .flat_map(|j| (0..m).map(move |i| omega[(i, j)] as f32))
+        .collect()
+}
+
+/// Random features `p` as a linear layer d_z → m (weight ωᵀ, bias b):
+/// where learned random features start, so that at the start they are
+/// the penalty's φ.
+pub fn learned_start(p: &RffParams, device: &Device) -> Linear {
+    let (dz, m) = (p.latent_dim(), p.num_features());
+    Linear {
+        weight: Param::from_tensor(elbo::matrix(omega_t(p), dz, m, device)),
+        bias: Some(Param::from_tensor(Tensor::from_data(
+            TensorData::new(p.bias().iter().map(|&x| x as f32).collect(), [m]),
+            device,
+        ))),
+    }
 }
 
 /// φ, r̂ and b of a fitted model and its penalty, on one device.
@@ -53,10 +76,21 @@ pub struct FeatureMap {
     alpha: f64,
     form: PenaltyForm,
     m: usize,
-    /// The critics' input is [φ, z̄] (z̄ the prior's mean, or its class
-    /// probabilities) instead of φ ([`FeatureMap::with_latent`]).
-    latent_input: bool,
+    input: Input,
     device: Device,
+}
+
+/// What [`FeatureMap`] gives the critics besides φ.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Input {
+    /// φ alone (the paper's critic).
+    Phi,
+    /// [φ, z̄], z̄ the prior's mean or its class probabilities
+    /// ([`FeatureMap::with_latent`]).
+    PhiLatent,
+    /// [φ, μ, σ²], the prior's moments, from which critics with learned
+    /// random features compute their own φ ([`FeatureMap::with_learned`]).
+    PhiMoments,
 }
 
 /// A `[1, n]` tensor of `values`.
@@ -81,17 +115,11 @@ impl FeatureMap {
                 }
                 let (dz, mm) = (p.latent_dim(), p.num_features());
                 let omega = p.omega();
-                let mut t = Vec::with_capacity(dz * mm);
-                let mut t2 = Vec::with_capacity(dz * mm);
-                for j in 0..dz {
-                    for i in 0..mm {
-                        let w = omega[(i, j)];
-                        t.push(w as f32);
-                        t2.push((w * w) as f32);
-                    }
-                }
+                let t2 = (0..dz)
+                    .flat_map(|j| (0..mm).map(move |i| (omega[(i, j)] * omega[(i, j)]) as f32))
+                    .collect();
                 Some(Rff {
-                    omega_t: elbo::matrix(t, dz, mm, device),
+                    omega_t: elbo::matrix(omega_t(p), dz, mm, device),
                     omega_sq_t: elbo::matrix(t2, dz, mm, device),
                     bias: row(p.bias().iter().map(|&x| x as f32).collect(), device),
                     scale: (2.0 / mm as f64).sqrt(),
@@ -132,7 +160,7 @@ impl FeatureMap {
             alpha: penalty.alpha,
             form: penalty.form,
             m,
-            latent_input: false,
+            input: Input::Phi,
             device: device.clone(),
         })
     }
@@ -140,17 +168,36 @@ impl FeatureMap {
     /// Whether the critics also see the latent z̄(s,a) beside φ (`train`'s
     /// `critic_latent`); b is still computed from φ alone.
     pub fn with_latent(mut self, on: bool) -> Self {
-        self.latent_input = on;
+        if on {
+            self.input = Input::PhiLatent;
+        }
         self
     }
 
-    /// The size of the critics' input: m, plus z̄'s with the latent.
+    /// Whether the critics learn their own random features (`train`'s and
+    /// `online`'s `learn_features`): their input is then [φ, μ, σ²] (they
+    /// start from [`learned_start`]). A Gaussian latent only; b is still
+    /// computed from the fixed φ.
+    pub fn with_learned(mut self, on: bool) -> Result<Self> {
+        if on {
+            if self.rff.is_none() {
+                return Err(Error::Inputs(
+                    "`learn_features` needs a Gaussian latent (random features to learn)".into(),
+                ));
+            }
+            self.input = Input::PhiMoments;
+        }
+        Ok(self)
+    }
+
+    /// The size of the critics' input: m, plus z̄'s with the latent, plus
+    /// μ's and σ²'s with learned features.
     pub fn critic_dim(&self) -> usize {
         self.m
-            + if self.latent_input {
-                self.config.z_dim()
-            } else {
-                0
+            + match self.input {
+                Input::Phi => 0,
+                Input::PhiLatent => self.config.z_dim(),
+                Input::PhiMoments => 2 * self.config.z_dim(),
             }
     }
 
@@ -179,44 +226,46 @@ impl FeatureMap {
         act: Tensor<2>,
         noise: Option<Tensor<2>>,
     ) -> (Tensor<2>, Tensor<2>) {
-        let (phi, r_hat, _) = self.phi_latent(obs, act, noise);
+        let (phi, r_hat, _, _) = self.phi_latent(obs, act, noise);
         (phi, r_hat)
     }
 
-    /// [`FeatureMap::phi`] and z̄, the prior's mean (Gaussian) or class
-    /// probabilities (categorical), `[B, d_z]`.
+    /// [`FeatureMap::phi`], z̄, the prior's mean (Gaussian) or class
+    /// probabilities (categorical), `[B, d_z]`, and the Gaussian prior's
+    /// variance σ², `[B, d_z]`.
     fn phi_latent(
         &self,
         obs: Tensor<2>,
         act: Tensor<2>,
         noise: Option<Tensor<2>>,
-    ) -> (Tensor<2>, Tensor<2>, Tensor<2>) {
+    ) -> (Tensor<2>, Tensor<2>, Tensor<2>, Option<Tensor<2>>) {
         let x = (Tensor::cat(vec![obs, act], 1) - self.sa_mean.clone()) / self.sa_std.clone();
         let latent = elbo::prior(&self.net, x, &self.config);
-        let (phi, z_mean) = match latent {
+        let (phi, z_mean, z_var) = match latent {
             Latent::Gaussian { mean, log_std } => {
                 let r = self
                     .rff
                     .as_ref()
                     .expect("FeatureMap::new pairs a Gaussian model with random features");
                 let phase = mean.clone().matmul(r.omega_t.clone()) + r.bias.clone();
-                let var = (log_std * 2.0).exp().matmul(r.omega_sq_t.clone());
+                let z_var = (log_std * 2.0).exp();
+                let var = z_var.clone().matmul(r.omega_sq_t.clone());
                 let phi = match (r.mode, noise) {
                     (FeatureMode::MonteCarlo, Some(eps)) => (phase + var.sqrt() * eps).cos(),
                     _ => (var * -0.5).exp() * phase.cos(),
                 };
-                (phi * r.scale, mean)
+                (phi * r.scale, mean, Some(z_var))
             }
             Latent::Categorical { logits } => {
                 let [b, k, c] = logits.dims();
                 let p = softmax(logits, 2).reshape([b, k * c]);
-                (p.clone(), p)
+                (p.clone(), p, None)
             }
         };
         let bounds = (self.config.log_std_min, self.config.log_std_max);
         let r_n = self.net.decoder.forward(z_mean.clone(), bounds).reward;
         let r_hat = r_n * self.reward_std + self.reward_mean;
-        (phi, r_hat, z_mean)
+        (phi, r_hat, z_mean, z_var)
     }
 
     /// [`FeatureMap::phi`] with the Monte Carlo noise, when the features
@@ -256,7 +305,8 @@ impl FeatureMap {
 }
 
 impl super::sac::CriticInput for FeatureMap {
-    /// φ, or [φ, z̄] with the latent input, and r̂.
+    /// φ, [φ, z̄] with the latent input or [φ, μ, σ²] for learned
+    /// features, and r̂.
     fn encode(
         &self,
         obs: Tensor<2>,
@@ -264,20 +314,22 @@ impl super::sac::CriticInput for FeatureMap {
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> (Tensor<2>, Tensor<2>) {
         let noise = self.noise(obs.dims()[0], rng);
-        let (phi, r_hat, z) = self.phi_latent(obs, act, noise);
-        if self.latent_input {
-            (Tensor::cat(vec![phi, z], 1), r_hat)
-        } else {
-            (phi, r_hat)
+        let (phi, r_hat, z, var) = self.phi_latent(obs, act, noise);
+        match (self.input, var) {
+            (Input::Phi, _) => (phi, r_hat),
+            (Input::PhiLatent, _) => (Tensor::cat(vec![phi, z], 1), r_hat),
+            (Input::PhiMoments, Some(var)) => (Tensor::cat(vec![phi, z, var], 1), r_hat),
+            (Input::PhiMoments, None) => {
+                unreachable!("FeatureMap::with_learned refuses a categorical latent")
+            }
         }
     }
 
     /// b of the input's φ (its first m columns).
     fn penalty(&self, x: Tensor<2>) -> Tensor<2> {
-        let x = if self.latent_input {
-            x.narrow(1, 0, self.m)
-        } else {
-            x
+        let x = match self.input {
+            Input::Phi => x,
+            _ => x.narrow(1, 0, self.m),
         };
         FeatureMap::penalty(self, x)
     }

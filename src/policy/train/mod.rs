@@ -476,6 +476,19 @@ pub(crate) fn score(
 /// Trains a policy on `inputs` by `config`. The networks train on one
 /// thread ([`crate::model::on_one_thread`]); evaluations in MuJoCo run their
 /// episodes on as many threads as the caller's rayon pool has.
+/// The critics' view of `model` and `penalty`, as `config`'s critic input
+/// fields say.
+fn feature_map(
+    model: &LatentModel,
+    penalty: &Penalty,
+    config: &TrainConfig,
+    device: &Device,
+) -> Result<FeatureMap> {
+    FeatureMap::new(model, penalty, device)?
+        .with_latent(config.critic_latent)
+        .with_learned(config.learn_features)
+}
+
 pub fn train(
     inputs: &Inputs<'_>,
     config: &TrainConfig,
@@ -510,7 +523,7 @@ fn train_on_this_thread(
     let fmap = match (config.algo, inputs.lvrep) {
         (Algo::LvrepSac, Some((model, penalty))) => {
             model.check_dims("the dataset", data.obs_dim, data.act_dim)?;
-            Some(FeatureMap::new(model, penalty, &device)?.with_latent(config.critic_latent))
+            Some(feature_map(model, penalty, config, &device)?)
         }
         (Algo::LvrepSac, None) => {
             return Err(Error::Inputs(
@@ -817,12 +830,21 @@ impl Trainer<'_> {
         let c = self.config;
         let ad = self.real.act_dim;
         let mut critic_rng = rng(c.seed, stream::CRITIC_INIT);
-        let critics = Critics::on_features(
-            f.critic_dim(),
-            &c.critic_hidden,
-            &mut critic_rng,
-            &self.device,
-        );
+        let learned = penalty.rff.as_ref().filter(|_| c.learn_features);
+        let critics = match learned {
+            Some((_, p)) => Critics::on_learned_features(
+                &features::learned_start(p, &self.device),
+                &c.critic_hidden,
+                &mut critic_rng,
+                &self.device,
+            ),
+            None => Critics::on_features(
+                f.critic_dim(),
+                &c.critic_hidden,
+                &mut critic_rng,
+                &self.device,
+            ),
+        };
         let mut learner = Sac::new(critics, c.init_temperature, &self.device);
         let hp = self.hyper(c.pessimism == Pessimism::PenalisedBootstrap);
         let rollouts = c.pessimism == Pessimism::ModelRollouts;
@@ -853,7 +875,7 @@ impl Trainer<'_> {
                         &data.action,
                         &NoProgress,
                     )?;
-                    f = FeatureMap::new(&m, &current, &self.device)?.with_latent(c.critic_latent);
+                    f = feature_map(&m, &current, c, &self.device)?;
                 } else {
                     f.set_networks(l.target());
                 }

@@ -119,9 +119,15 @@ pub struct LinearTerms {
 }
 
 /// One critic: MLP(x) on its input x, plus w₀ r̂ + w₁ᵀx for a critic on φ
-/// (`train`); a critic on x = (s, a) (`online`) is the MLP alone.
+/// (`train`); a critic on x = (s, a) (`online`) is the MLP alone. A critic
+/// with learned random features reads [φ, μ, σ²] and puts its own
+/// φ_θ = √(2/m) exp(−½ σ²(ω⊙ω)ᵀ) ⊙ cos(μωᵀ + b) in φ's place: the same
+/// closed form as φ (E cos(ωᵀz + b) for z ~ N(μ, diag σ²)), with ω and b
+/// trained by the critic's loss.
 #[derive(Module, Debug)]
 pub struct QNet {
+    /// ω and b of learned random features (weight ωᵀ `[d_z, m]`, bias b).
+    pub rff: Option<Linear>,
     pub terms: Option<LinearTerms>,
     /// x → hidden… → 1.
     pub mlp: Mlp,
@@ -138,14 +144,19 @@ impl QNet {
             linear: no_bias(net::uniform_linear(rng, m, 1, device)),
         });
         QNet {
+            rff: None,
             terms,
             mlp: net::mlp(rng, &net::widths(m, hidden, Some(1)), device),
         }
     }
 
-    /// Q `[B, 1]` from x `[B, m]` and r̂ `[B, 1]` (unused without the
-    /// linear terms).
+    /// Q `[B, 1]` from x `[B, m]` (`[B, m + 2 d_z]` with learned features)
+    /// and r̂ `[B, 1]` (unused without the linear terms).
     pub fn forward(&self, x: Tensor<2>, r_hat: Tensor<2>) -> Tensor<2> {
+        let x = match &self.rff {
+            Some(l) => learned_features(l, x),
+            None => x,
+        };
         match &self.terms {
             Some(t) => {
                 t.reward.forward(r_hat) + t.linear.forward(x.clone()) + self.mlp.forward(x, false)
@@ -153,6 +164,15 @@ impl QNet {
             None => self.mlp.forward(x, false),
         }
     }
+}
+
+/// φ_θ `[B, m]` of [φ, μ, σ²] `[B, m + 2 d_z]` ([`QNet`]).
+pub(super) fn learned_features(l: &Linear, x: Tensor<2>) -> Tensor<2> {
+    let [dz, m] = l.weight.dims();
+    let mu = x.clone().narrow(1, m, dz);
+    let var = x.narrow(1, m + dz, dz);
+    let damping = (var.matmul(l.weight.val().square()) * -0.5).exp();
+    damping * l.forward(mu).cos() * (2.0 / m as f64).sqrt()
 }
 
 /// The twin critics.
@@ -168,6 +188,32 @@ impl Critics {
         Critics {
             q1: QNet::init(m, hidden, true, rng, device),
             q2: QNet::init(m, hidden, true, rng, device),
+        }
+    }
+
+    /// Critics on φ whose random features are learned, both starting from
+    /// `start` (ω and b, [`super::features::learned_start`]);
+    /// their other weights are drawn as [`Critics::on_features`]'s, so at
+    /// the start they equal those critics.
+    pub fn on_learned_features(
+        start: &Linear,
+        hidden: &[usize],
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        let m = start.weight.dims()[1];
+        // Fresh parameters (their own ids, for the optimiser) per critic.
+        let copy = |p: &Param<Tensor<1>>| Param::from_tensor(p.val());
+        let q = |rng: &mut _| QNet {
+            rff: Some(Linear {
+                weight: Param::from_tensor(start.weight.val()),
+                bias: start.bias.as_ref().map(copy),
+            }),
+            ..QNet::init(m, hidden, true, rng, device)
+        };
+        Critics {
+            q1: q(rng),
+            q2: q(rng),
         }
     }
 
@@ -201,6 +247,10 @@ impl Critics {
     /// Polyak averaging: τ·online + (1 − τ)·self, frozen.
     pub fn soft_update(self, online: &Critics, tau: f64) -> Critics {
         let q = |t: QNet, o: &QNet| QNet {
+            rff: match (t.rff, &o.rff) {
+                (Some(t), Some(o)) => Some(lerp_linear(t, o, tau)),
+                _ => None,
+            },
             terms: match (t.terms, &o.terms) {
                 (Some(t), Some(o)) => Some(LinearTerms {
                     reward: lerp_linear(t.reward, &o.reward, tau),

@@ -211,6 +211,114 @@ fn the_latent_critic_input_is_phi_then_the_prior_mean() {
     }
 }
 
+/// With `learn_features` the critics' input is [φ, μ, σ²] and b still φ's;
+/// critics that start from the penalty's ω and b give the Q of the critics
+/// on the fixed φ with the same other weights (float32 rounding apart).
+#[test]
+fn learned_features_start_as_the_fixed_critics() {
+    use super::sac::CriticInput;
+    let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
+    let d = cpu();
+    let plain = FeatureMap::new(&model, &penalty, &d).unwrap();
+    let learned = FeatureMap::new(&model, &penalty, &d)
+        .unwrap()
+        .with_learned(true)
+        .unwrap();
+    let (n, od, ad, m) = (30, data.obs_dim, data.act_dim, plain.dim());
+    let dz = model.z_dim();
+    assert_eq!(learned.critic_dim(), m + 2 * dz);
+    let input = |f: &FeatureMap| {
+        f.encode(
+            matrix(data.obs[..n * od].to_vec(), n, od, &d),
+            matrix(data.action[..n * ad].to_vec(), n, ad, &d),
+            &mut ChaCha8Rng::seed_from_u64(1),
+        )
+    };
+    let ((x0, r0), (x1, r1)) = (input(&plain), input(&learned));
+    assert_eq!(x1.dims(), [n, m + 2 * dz]);
+    assert_eq!(
+        read(plain.penalty(x0.clone())).unwrap(),
+        read(CriticInput::penalty(&learned, x1.clone())).unwrap()
+    );
+    // The moments are the prior's.
+    let prior = model
+        .prior_gaussian(&data.obs[..n * od], &data.action[..n * ad])
+        .unwrap();
+    let x1v = read(x1.clone()).unwrap();
+    for i in 0..n {
+        for j in 0..dz {
+            let row = &x1v[i * (m + 2 * dz)..];
+            let (mu, var) = (prior.mean[i * dz + j], prior.std[i * dz + j].powi(2));
+            assert!((row[m + j] - mu).abs() <= 1e-5 * mu.abs().max(1.0));
+            assert!((row[m + dz + j] - var).abs() <= 1e-5 * var.max(1.0));
+        }
+    }
+    let fixed = Critics::on_features(m, &[8], &mut ChaCha8Rng::seed_from_u64(5), &d);
+    let start = super::features::learned_start(&penalty.rff.as_ref().unwrap().1, &d);
+    let own = Critics::on_learned_features(&start, &[8], &mut ChaCha8Rng::seed_from_u64(5), &d);
+    let (a1, a2) = fixed.forward(x0, r0);
+    let (b1, b2) = own.forward(x1, r1);
+    for (a, b) in [(a1, b1), (a2, b2)] {
+        for (x, y) in read(a).unwrap().iter().zip(read(b).unwrap()) {
+            assert!((x - y).abs() <= 1e-5 * x.abs().max(1.0), "{x} vs {y}");
+        }
+    }
+    // Each critic has parameters of its own.
+    assert_ne!(
+        own.q1.rff.as_ref().unwrap().weight.id,
+        own.q2.rff.as_ref().unwrap().weight.id
+    );
+}
+
+/// φ_θ = √(2/m) exp(−½ Σⱼ ωᵢⱼ² σⱼ²) cos(Σⱼ ωᵢⱼ μⱼ + bᵢ) for any ω and b,
+/// against the sum written out in f64; and the critic's loss reaches ω.
+#[test]
+fn learned_features_match_a_direct_computation() {
+    let d = cpu().autodiff();
+    let (n, m, dz) = (5, 7, 4);
+    let layer = burn::nn::Linear {
+        weight: burn::module::Param::from_tensor(matrix(seeded(dz * m, 11, 0.7), dz, m, &d)),
+        bias: Some(burn::module::Param::from_tensor(
+            matrix(seeded(m, 12, 2.0), 1, m, &d).reshape([m]),
+        )),
+    };
+    let (w, bias) = (
+        read(layer.weight.val()).unwrap(),
+        read(layer.bias.as_ref().unwrap().val()).unwrap(),
+    );
+    let phi = seeded(n * m, 13, 1.0);
+    let mu = seeded(n * dz, 14, 1.0);
+    let var: Vec<f32> = seeded(n * dz, 15, 0.5).iter().map(|x| x * x).collect();
+    let x: Vec<f32> = (0..n)
+        .flat_map(|i| {
+            [
+                &phi[i * m..(i + 1) * m],
+                &mu[i * dz..(i + 1) * dz],
+                &var[i * dz..(i + 1) * dz],
+            ]
+            .concat()
+        })
+        .collect();
+    let got = super::nets::learned_features(&layer, matrix(x, n, m + 2 * dz, &d));
+    let grads = got.clone().sum().backward();
+    let got = read(got).unwrap();
+    for i in 0..n {
+        for k in 0..m {
+            let (mut phase, mut damp) = (bias[k] as f64, 0.0f64);
+            for j in 0..dz {
+                let wjk = w[j * m + k] as f64;
+                phase += wjk * mu[i * dz + j] as f64;
+                damp += wjk * wjk * var[i * dz + j] as f64;
+            }
+            let want = (2.0 / m as f64).sqrt() * (-0.5 * damp).exp() * phase.cos();
+            let g = got[i * m + k] as f64;
+            assert!((g - want).abs() < 1e-5, "φ_θ[{i}, {k}]: {g} vs {want}");
+        }
+    }
+    let g = read(layer.weight.grad(&grads).unwrap()).unwrap();
+    assert!(g.iter().all(|x| x.is_finite()) && g.iter().any(|x| *x != 0.0));
+}
+
 /// Monte Carlo φ here has the law of the paper's one-z-per-feature form:
 /// averaged over many draws it is the closed form.
 #[test]
@@ -251,6 +359,18 @@ fn soft_update_is_a_polyak_average() {
     let (wa, wb) = (w(&a), w(&b));
     let mixed = a.soft_update(&b, 0.25);
     for ((m, x), y) in w(&mixed).iter().zip(&wa).zip(&wb) {
+        assert!((m - (0.75 * x + 0.25 * y)).abs() < 1e-6);
+    }
+    // Learned random features are averaged too.
+    let start = |seed| burn::nn::Linear {
+        weight: burn::module::Param::from_tensor(matrix(seeded(3 * 6, seed, 1.0), 3, 6, &d)),
+        bias: None,
+    };
+    let a = Critics::on_learned_features(&start(1), &[4], &mut ChaCha8Rng::seed_from_u64(1), &d);
+    let b = Critics::on_learned_features(&start(2), &[4], &mut ChaCha8Rng::seed_from_u64(2), &d);
+    let w = |c: &Critics| read(c.q2.rff.as_ref().unwrap().weight.val()).unwrap();
+    let (wa, wb) = (w(&a), w(&b));
+    for ((m, x), y) in w(&a.soft_update(&b, 0.25)).iter().zip(&wa).zip(&wb) {
         assert!((m - (0.75 * x + 0.25 * y)).abs() < 1e-6);
     }
 }
@@ -304,15 +424,17 @@ fn the_same_seed_gives_the_same_policy_bits() {
         meta: &meta,
         lvrep: Some((&model, &penalty)),
     };
-    for (algo, p, k) in [
-        (Algo::Bc, Pessimism::PenalisedBootstrap, 0),
-        (Algo::Sac, Pessimism::PenalisedBootstrap, 0),
-        (Algo::LvrepSac, Pessimism::PenalisedBootstrap, 0),
-        (Algo::LvrepSac, Pessimism::ModelRollouts, 0),
-        (Algo::LvrepSac, Pessimism::ModelRollouts, 2),
+    for (algo, p, k, learn_features) in [
+        (Algo::Bc, Pessimism::PenalisedBootstrap, 0, false),
+        (Algo::Sac, Pessimism::PenalisedBootstrap, 0, false),
+        (Algo::LvrepSac, Pessimism::PenalisedBootstrap, 0, false),
+        (Algo::LvrepSac, Pessimism::PenalisedBootstrap, 2, true),
+        (Algo::LvrepSac, Pessimism::ModelRollouts, 0, false),
+        (Algo::LvrepSac, Pessimism::ModelRollouts, 2, false),
     ] {
         let config = |seed| TrainConfig {
             feature_updates_per_step: k,
+            learn_features,
             penalty_refresh_every: 5,
             ..tiny_config(algo, p, seed)
         };
