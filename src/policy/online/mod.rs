@@ -192,8 +192,6 @@ struct Latent {
     /// Whether Σ is of the current target network (refreshed since its
     /// last update), so a checkpoint need not refresh it again.
     current: bool,
-    /// The config's `learn_features`: the critics' input is [φ, μ, σ²].
-    learned_features: bool,
 }
 
 impl Latent {
@@ -238,7 +236,6 @@ impl Latent {
             penalty,
             features,
             current: false,
-            learned_features: c.learn_features,
         })
     }
 
@@ -254,7 +251,7 @@ impl Latent {
         )
         .map_err(train::Error::from)?;
         self.features =
-            FeatureMap::new(&m, &self.penalty, device)?.with_learned(self.learned_features)?;
+            FeatureMap::new(&m, &self.penalty, device)?.with_learned(self.features.learned())?;
         self.current = true;
         Ok(())
     }

@@ -39,25 +39,27 @@ struct Rff {
     mode: FeatureMode,
 }
 
-/// ωᵀ `[d_z, m]` row-major, in f32.
-fn omega_t(p: &RffParams) -> Vec<f32> {
+/// ωᵀ `[d_z, m]` and b `[m]` of random features `p`, in f32.
+fn rff_tensors(p: &RffParams, device: &Device) -> (Tensor<2>, Tensor<1>) {
     let (dz, m, omega) = (p.latent_dim(), p.num_features(), p.omega());
-    (0..dz)
+    let omega_t = (0..dz)
         .flat_map(|j| (0..m).map(move |i| omega[(i, j)] as f32))
-        .collect()
+        .collect();
+    let bias = p.bias().iter().map(|&x| x as f32).collect();
+    (
+        elbo::matrix(omega_t, dz, m, device),
+        Tensor::from_data(TensorData::new(bias, [m]), device),
+    )
 }
 
 /// Random features `p` as a linear layer d_z → m (weight ωᵀ, bias b):
 /// where learned random features start, so that at the start they are
 /// the penalty's φ.
 pub fn learned_start(p: &RffParams, device: &Device) -> Linear {
-    let (dz, m) = (p.latent_dim(), p.num_features());
+    let (weight, bias) = rff_tensors(p, device);
     Linear {
-        weight: Param::from_tensor(elbo::matrix(omega_t(p), dz, m, device)),
-        bias: Some(Param::from_tensor(Tensor::from_data(
-            TensorData::new(p.bias().iter().map(|&x| x as f32).collect(), [m]),
-            device,
-        ))),
+        weight: Param::from_tensor(weight),
+        bias: Some(Param::from_tensor(bias)),
     }
 }
 
@@ -118,10 +120,11 @@ impl FeatureMap {
                 let t2 = (0..dz)
                     .flat_map(|j| (0..mm).map(move |i| (omega[(i, j)] * omega[(i, j)]) as f32))
                     .collect();
+                let (omega_t, bias) = rff_tensors(p, device);
                 Some(Rff {
-                    omega_t: elbo::matrix(omega_t(p), dz, mm, device),
+                    omega_t,
                     omega_sq_t: elbo::matrix(t2, dz, mm, device),
-                    bias: row(p.bias().iter().map(|&x| x as f32).collect(), device),
+                    bias: bias.reshape([1, mm]),
                     scale: (2.0 / mm as f64).sqrt(),
                     mode: *mode,
                 })
@@ -188,6 +191,12 @@ impl FeatureMap {
             self.input = Input::PhiMoments;
         }
         Ok(self)
+    }
+
+    /// Whether the critics learn their random features
+    /// ([`FeatureMap::with_learned`]).
+    pub fn learned(&self) -> bool {
+        self.input == Input::PhiMoments
     }
 
     /// The size of the critics' input: m, plus z̄'s with the latent, plus

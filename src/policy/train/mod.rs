@@ -473,9 +473,6 @@ pub(crate) fn score(
     })
 }
 
-/// Trains a policy on `inputs` by `config`. The networks train on one
-/// thread ([`crate::model::on_one_thread`]); evaluations in MuJoCo run their
-/// episodes on as many threads as the caller's rayon pool has.
 /// The critics' view of `model` and `penalty`, as `config`'s critic input
 /// fields say.
 fn feature_map(
@@ -489,6 +486,9 @@ fn feature_map(
         .with_learned(config.learn_features)
 }
 
+/// Trains a policy on `inputs` by `config`. The networks train on one
+/// thread ([`crate::model::on_one_thread`]); evaluations in MuJoCo run their
+/// episodes on as many threads as the caller's rayon pool has.
 pub fn train(
     inputs: &Inputs<'_>,
     config: &TrainConfig,
