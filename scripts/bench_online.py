@@ -45,6 +45,27 @@ PAPER = {
 }
 
 
+# The fields in which the benchmark's LV-Rep settings have differed between
+# runs (scripts/online-lvrep.toml's history), shown beside each LV-Rep row;
+# a run made before a field existed had its default.
+SETTINGS = [("learn_features", None, False), ("kl_weight", "model", 1.0),
+            ("length_scale", "penalty", 1.0)]
+
+
+def settings(algo, runs):
+    """The SETTINGS of the runs, `–` for SAC (none of them applies)."""
+    if algo != "lvrep":
+        return "–"
+    shown = set()
+    for r in runs:
+        c = r.get("config")
+        if c is None:
+            shown.add("see the run's config")
+            continue
+        shown.add(", ".join(f"{k} = {(c[t] if t else c).get(k, d)}" for k, t, d in SETTINGS))
+    return "; ".join(sorted(shown)).replace("True", "true").replace("False", "false")
+
+
 def run_dir(algo, env, seed):
     return ROOT / "runs/online-bench" / f"{algo}-{env}-seed{seed}"
 
@@ -94,8 +115,8 @@ def table(a):
           "(10 episodes), mean ± std over seeds; the paper's Table 1 (200k steps,",
           "MBBL's task versions, 4 seeds) beside it. Made by `scripts/bench_online.py`;",
           "the runs are in `reports/benchmarks/online-runs/`.", "",
-          "| env | algorithm | steps | seeds | return | paper | wall time |",
-          "|---|---|---|---|---|---|---|"]
+          "| env | algorithm | steps | seeds | return | paper | wall time | settings |",
+          "|---|---|---|---|---|---|---|---|"]
     groups = {}
     for (algo, env, seed), r in runs.items():
         groups.setdefault((env, algo), []).append(r)
@@ -109,7 +130,7 @@ def table(a):
         mark = " (unfinished)" if any(r.get("partial") for r in rs) else ""
         md.append(f"| {env} | {algo} | {steps}{mark} | {len(rs)} | {mean:.1f} ± {std:.1f} | "
                   + (f"{paper[0]} ± {paper[1]}" if paper else "–")
-                  + f" | {sum(wall) / len(wall) / 3600:.1f} h |")
+                  + f" | {sum(wall) / len(wall) / 3600:.1f} h | {settings(algo, rs)} |")
     md += ["", "Why ours may differ from the paper: Gymnasium's v5 tasks, not MBBL's",
            "(other observation and reward details, Hopper's health check), other seeds,",
            "and our defaults where the paper gives no value (λ, α of the bonus, Σ refresh)."]

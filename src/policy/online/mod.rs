@@ -7,7 +7,12 @@
 //! critics on its φ, and the UCB bonus b = α φᵀΣ⁻¹φ added to the reward;
 //! Σ is recomputed over the whole buffer every `sigma_refresh_every` steps
 //! (φ moves with the model, so rank-one updates would mix the features of
-//! old models into Σ).
+//! old models into Σ). A step's ELBO update runs on a second thread while
+//! the critics and the actor take theirs on φ of the target latent network
+//! as it was before that ELBO update (Algorithm 1 runs the two in turn; here
+//! the critic reads the target one step late, when it has moved by τ of an
+//! ELBO step), so a step takes about the longer of the two updates, not
+//! their sum.
 //!
 //! The run writes into its output directory:
 //! ```text
@@ -27,9 +32,9 @@
 //! then renamed); a run killed at any point resumes from the last one.
 //!
 //! Everything random comes from streams of `ChaCha8Rng::seed_from_u64(seed)`
-//! (weights, exploration, resets, batches, policy noise); the networks
-//! train on one thread, evaluations run their episodes on the caller's
-//! rayon pool.
+//! (weights, exploration, resets, batches, policy noise); each network
+//! trains on one thread (the latent model on its own), evaluations run
+//! their episodes on the caller's rayon pool.
 
 pub mod config;
 mod state;
@@ -192,6 +197,8 @@ struct Latent {
     /// Whether Σ is of the current target network (refreshed since its
     /// last update), so a checkpoint need not refresh it again.
     current: bool,
+    /// The one thread the ELBO steps run on beside the SAC update.
+    pool: rayon::ThreadPool,
 }
 
 impl Latent {
@@ -231,11 +238,16 @@ impl Latent {
         )
         .map_err(train::Error::from)?;
         let features = FeatureMap::new(&model, &penalty, device)?.with_learned(c.learn_features)?;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .map_err(|e| train::Error::Threads(e.to_string()))?;
         Ok(Latent {
             trainer,
             penalty,
             features,
             current: false,
+            pool,
         })
     }
 
@@ -554,25 +566,8 @@ impl<'a> Run<'a> {
 
     fn update(&mut self) -> Result<()> {
         let c = self.config;
-        let mut elbo = f64::NAN;
-        if c.algo == OnlineAlgo::Lvrep {
-            if self.latent.is_none() {
-                self.latent = Some(Latent::start(c, &self.spec, &self.buffer, &self.device)?);
-            }
-            let refresh = (self.step - c.start_steps).is_multiple_of(c.sigma_refresh_every);
-            let l = self.latent.as_mut().expect("started above");
-            elbo = l.trainer.update(
-                &self.buffer,
-                c.feature_updates_per_step,
-                c.batch_size,
-                c.latent_tau,
-            )?;
-            if refresh {
-                l.refresh(&self.buffer, &self.device)?;
-            } else {
-                l.features.set_networks(l.trainer.target());
-                l.current = false;
-            }
+        if c.algo == OnlineAlgo::Lvrep && self.latent.is_none() {
+            self.latent = Some(Latent::start(c, &self.spec, &self.buffer, &self.device)?);
         }
         let table = Table::view(&self.buffer, &self.not_done);
         let b = train::batch(
@@ -583,21 +578,48 @@ impl<'a> Run<'a> {
             &mut self.rngs.batch,
             &self.device,
         );
-        let (actor, frame, hp, noise, device) = (
+        let (actor, sac, frame, hp, noise, device, buffer) = (
             &mut self.actor,
+            &mut self.sac,
             &self.frame,
             &self.hp,
             &mut self.rngs.noise,
             &self.device,
+            &self.buffer,
         );
-        let [critic, actor_l, alpha, q, bonus, _] = match &self.latent {
-            Some(l) => self
-                .sac
-                .update(actor, frame, b, &l.features, hp, noise, device)?,
-            None => self
-                .sac
-                .update(actor, frame, b, &StateAction(None), hp, noise, device)?,
+        let (losses, elbo) = match self.latent.as_mut() {
+            None => (
+                sac.update(actor, frame, b, &StateAction(None), hp, noise, device)?,
+                f64::NAN,
+            ),
+            Some(l) => {
+                // The ELBO step on its own thread while the critics and the
+                // actor take theirs on φ of the target network as it was
+                // before it (module docs).
+                let (trainer, features) = (&mut l.trainer, &l.features);
+                let mut elbo = None;
+                let losses = l.pool.in_place_scope(|scope| {
+                    scope.spawn(|_| {
+                        elbo = Some(trainer.update(
+                            buffer,
+                            c.feature_updates_per_step,
+                            c.batch_size,
+                            c.latent_tau,
+                        ))
+                    });
+                    sac.update(actor, frame, b, features, hp, noise, device)
+                })?;
+                let elbo = elbo.expect("the scope waits for the ELBO step")?;
+                if (self.step - c.start_steps).is_multiple_of(c.sigma_refresh_every) {
+                    l.refresh(&self.buffer, &self.device)?;
+                } else {
+                    l.features.set_networks(l.trainer.target());
+                    l.current = false;
+                }
+                (losses, elbo)
+            }
         };
+        let [critic, actor_l, alpha, q, bonus, _] = losses;
         if !critic.is_finite() {
             return Err(train::Error::Diverged {
                 step: self.step,
@@ -710,3 +732,6 @@ impl<'a> Run<'a> {
         })
     }
 }
+
+#[cfg(test)]
+mod tests;
