@@ -27,7 +27,9 @@ shape at the paper's sizes (LVREP_PIPELINES below), every stage run afresh
 behaviour-cloning baseline at the same budget (LVREP_PIPELINES), a reference for
 what the data's own actions score (not a peer in the speed ratio). `lvrep+bc`:
 LV-Rep with TD3+BC's behaviour term in its actor's loss (`bc_weight`, not in
-the paper) at ℓ = 16 (LVREP_PIPELINES). `sac+bc`: lvrep's SAC with the same
+the paper) at ℓ = 16 (LVREP_PIPELINES). `lvrep+bc+lf`: `lvrep+bc` with the
+KL term weighted 0.01 and critics that learn their random features
+(`learn_features`). `sac+bc`: lvrep's SAC with the same
 actor loss but the critic on (s, a) (`train` with `algo = "sac"`), the
 control for what the critic on φ changes.
 """
@@ -193,6 +195,12 @@ LVREP_PIPELINES = {
     # latent does not vanish (offline-notes.md).
     "lvrep+bc": LV_REP.replace("{penalty}", "[stages.penalty.penalty]\nlength_scale = 16.0\n")
                       .replace("{train}", "bc_weight = 0.4\n"),
+    # `lvrep+bc` with the two changes that made online LV-Rep keep up with
+    # SAC (online-notes.md): the KL term weighted 0.01 in the fit, and
+    # critics that learn their random features from the prior's moments.
+    "lvrep+bc+lf": LV_REP.replace("[stages.penalty]\n", "[stages.model.model]\nkl_weight = 0.01\n[stages.penalty]\n")
+                         .replace("{penalty}", "[stages.penalty.penalty]\nlength_scale = 16.0\n")
+                         .replace("{train}", "bc_weight = 0.4\nlearn_features = true\n"),
     "lvrep-bc": PIPELINE_HEAD + """[stages.policy]
 kind = "train"
 data = {{ stage = "dataset" }}
