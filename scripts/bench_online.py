@@ -62,8 +62,9 @@ def settings(algo, runs):
         if c is None:
             shown.add("see the run's config")
             continue
-        shown.add(", ".join(f"{k} = {(c[t] if t else c).get(k, d)}" for k, t, d in SETTINGS))
-    return "; ".join(sorted(shown)).replace("True", "true").replace("False", "false")
+        shown.add(", ".join(f"{k} = {json.dumps((c[t] if t else c).get(k, d))}"
+                            for k, t, d in SETTINGS))
+    return "; ".join(sorted(shown))
 
 
 def run_dir(algo, env, seed):

@@ -611,7 +611,7 @@ impl<'a> Run<'a> {
                 })?;
                 let elbo = elbo.expect("the scope waits for the ELBO step")?;
                 if (self.step - c.start_steps).is_multiple_of(c.sigma_refresh_every) {
-                    l.refresh(&self.buffer, &self.device)?;
+                    l.refresh(buffer, device)?;
                 } else {
                     l.features.set_networks(l.trainer.target());
                     l.current = false;
