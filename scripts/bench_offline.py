@@ -13,7 +13,12 @@ Every run (algorithm, dataset, seed) is cached as
 reports/benchmarks/runs/<algo>/<dataset>/seed-<seed>.json (committed, so the
 table fills across sittings); a run whose file holds the same settings and
 the same dataset (the SHA-256 of its contents) is not run again, and the table leaves out
-runs on another version of their dataset. The report,
+runs on another version of their dataset. A d3rlpy run keeps a checkpoint
+after each evaluation in runs/offline-bench/<algo>-<dataset>-seed<seed>/
+(weights, optimizers, random states; not committed) and a stopped run starts
+again from it, to the same bits as a run without a stop
+(scripts/check-bench-resume.sh checks this); lvrep's runs start afresh.
+The report,
 reports/benchmarks/offline.md, gives the D4RL normalised score (mean ± std
 over seeds) of the last policy per dataset and algorithm, the average row,
 the wall time per run, and learning curves
@@ -39,6 +44,9 @@ import functools
 import hashlib
 import json
 import os
+import pickle
+import random
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -135,10 +143,51 @@ def peers():
     }
 
 
-def run_peer(algo, dataset, seed, a):
+def checkpoint_dir(algo, dataset, seed):
+    """Where a d3rlpy run keeps its checkpoints (not committed)."""
+    return ROOT / "runs/offline-bench" / f"{algo}-{dataset}-seed{seed}"
+
+
+def save_checkpoint(ck, key, learner, grad_step, curve, seconds):
+    """The run after an evaluation: weights and optimizers (d3rlpy's
+    `save_model`), the gradient step, the numpy, torch and Python random
+    states and the curve so far, in ck/step-N/, whose `state.json` is
+    written last (a directory without it is not resumed from); older
+    checkpoints are removed."""
+    import torch
+    step = curve[-1]["step"]
+    d = ck / f"step-{step:08d}"
+    if d.exists():
+        shutil.rmtree(d)
+    d.mkdir(parents=True)
+    learner.save_model(str(d / "model.pt"))
+    with open(d / "rng.pkl", "wb") as f:
+        pickle.dump({"numpy": np.random.get_state(), "torch": torch.get_rng_state(),
+                     "python": random.getstate()}, f)
+    (d / "state.json").write_text(json.dumps({
+        "key": key, "grad_step": grad_step, "curve": curve, "seconds": seconds}, indent=1))
+    for old in ck.glob("step-*"):
+        if old != d:
+            shutil.rmtree(old)
+
+
+def load_checkpoint(ck, key):
+    """The last complete checkpoint in `ck` made with `key` (the settings
+    and the dataset's hash), or None."""
+    for d in sorted(ck.glob("step-*"), reverse=True):
+        f = d / "state.json"
+        if f.exists() and (state := json.loads(f.read_text()))["key"] == key:
+            return d, state
+    return None
+
+
+def run_peer(algo, dataset, seed, a, key):
+    """A d3rlpy run, evaluated every `eval_every` steps; checkpointed at
+    each evaluation and resumed from the last checkpoint (the same bits as
+    a run without a stop: the random states travel with the weights)."""
     import logging
     import structlog
-    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING))
+    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.ERROR))
     import d3rlpy
     import torch
     torch.set_num_threads(a.threads)
@@ -148,14 +197,30 @@ def run_peer(algo, dataset, seed, a):
         observations=d["obs"], actions=d["action"], rewards=d["reward"],
         terminals=d["terminated"].astype(np.float32), timeouts=d["truncated"].astype(np.float32))
     learner = peers()[algo]().create(device="cpu:0")
-    curve, start = [], time.perf_counter()
+    ck = checkpoint_dir(algo, dataset, seed)
+    curve, before = [], 0.0
+    if resumed := load_checkpoint(ck, key):
+        d, state = resumed
+        learner.build_with_dataset(mdp)
+        learner.load_model(str(d / "model.pt"))
+        learner.set_grad_step(state["grad_step"])
+        with open(d / "rng.pkl", "rb") as f:
+            rng = pickle.load(f)
+        np.random.set_state(rng["numpy"])
+        torch.set_rng_state(rng["torch"])
+        random.setstate(rng["python"])
+        curve, before = state["curve"], state["seconds"]
+        print(f"  resumed at step {curve[-1]['step']} ({d})", flush=True)
+    done = curve[-1]["step"] if curve else 0
+    start = time.perf_counter() - before
     act = lambda o: learner.predict(np.asarray(o, dtype=np.float32)[None])[0]
     for epoch, _ in learner.fitter(
-            mdp, n_steps=a.steps, n_steps_per_epoch=a.eval_every, show_progress=False,
+            mdp, n_steps=a.steps - done, n_steps_per_epoch=a.eval_every, show_progress=False,
             logger_adapter=d3rlpy.logging.NoopAdapterFactory(), save_interval=10**9):
         m, s = evaluate(env_id, act, a.episodes, seed)
-        curve.append({"step": epoch * a.eval_every, "seconds": time.perf_counter() - start,
+        curve.append({"step": done + epoch * a.eval_every, "seconds": time.perf_counter() - start,
                       "return_mean": m, "return_std": s, "score": score(env_id, m)})
+        save_checkpoint(ck, key, learner, learner.grad_step, curve, curve[-1]["seconds"])
     return env_id, curve, time.perf_counter() - start
 
 
@@ -355,12 +420,15 @@ def main():
                     if algo in LVREP_PIPELINES:
                         env_id, curve, wall = run_lvrep(algo, ds, seed, a)
                     else:
-                        env_id, curve, wall = run_peer(algo, ds, seed, a)
+                        env_id, curve, wall = run_peer(
+                            algo, ds, seed, a, {"settings": settings, "dataset_sha256": sha})
                     f.parent.mkdir(parents=True, exist_ok=True)
                     f.write_text(json.dumps({
                         "algo": algo, "dataset": ds, "dataset_sha256": sha, "env": env_id,
                         "seed": seed, "settings": settings, "wall_seconds": wall, "final": curve[-1],
                         "curve": curve}, indent=1) + "\n")
+                    # The run is in its file: a later --rerun starts afresh.
+                    shutil.rmtree(checkpoint_dir(algo, ds, seed), ignore_errors=True)
     table(a)
 
 

@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Checks that a d3rlpy run of scripts/bench_offline.py stopped after a
+# checkpoint and started again gives the same evaluations, to the bit, as a
+# run without a stop (300 steps on hopper-medium, evaluated every 100).
+#
+#     bash scripts/check-bench-resume.sh [ALGO]   # td3plusbc (default), cql, iql
+#
+# Needs .venv-offline (scripts/setup-offline-python.sh). A few minutes on
+# 2 cores for td3plusbc, about ten for cql.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+algo=${1:-td3plusbc}
+ds=hopper-medium
+py=.venv-offline/bin/python
+args=(--datasets "$ds" --algos "$algo" --seeds 0 --steps 300 --eval-every 100 --episodes 1 --threads 1)
+ck=runs/offline-bench/$algo-$ds-seed0
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+rm -rf "$ck"
+"$py" scripts/bench_offline.py "${args[@]}" --results "$tmp/a" > "$tmp/a.log" 2>&1
+# The same run, stopped once its step-200 checkpoint is complete, then resumed.
+"$py" scripts/bench_offline.py "${args[@]}" --results "$tmp/b" > "$tmp/b1.log" 2>&1 &
+pid=$!
+until [ -f "$ck/step-00000200/state.json" ]; do
+    kill -0 "$pid" 2> /dev/null || { cat "$tmp/b1.log"; echo "the run ended before its step-200 checkpoint" >&2; exit 1; }
+    sleep 0.2
+done
+kill "$pid"
+wait "$pid" || true
+"$py" scripts/bench_offline.py "${args[@]}" --results "$tmp/b" > "$tmp/b2.log" 2>&1
+grep -q "resumed at step 200" "$tmp/b2.log" || { cat "$tmp/b2.log"; echo "the second start did not resume" >&2; exit 1; }
+"$py" - "$tmp/a/runs/$algo/$ds/seed-0.json" "$tmp/b/runs/$algo/$ds/seed-0.json" <<'PY'
+import json, sys
+a, b = (json.load(open(f))["curve"] for f in sys.argv[1:])
+for x, y in zip(a, b):
+    print(f"step {x['step']}: {x['return_mean']!r} without a stop, {y['return_mean']!r} resumed")
+if [x["return_mean"] for x in a] != [y["return_mean"] for y in b]:
+    sys.exit("the resumed run differs")
+print("same evaluations")
+PY
