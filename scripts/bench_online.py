@@ -77,7 +77,7 @@ def result_file(a, algo, env, seed):
 
 def run(a, algo, env, seed):
     exe = os.environ.get("LVREP", str(ROOT / "target/release/lvrep"))
-    args = [exe, "--no-progress", "online", "--env", env, "--algo", algo,
+    args = [exe, "online", "--env", env, "--algo", algo,
             "--steps", str(a.steps), "--seed", str(seed), "--out", str(run_dir(algo, env, seed))]
     if a.config:
         args += ["--config", str(a.config)]

@@ -39,7 +39,7 @@ pub struct Global {
         default_value = ".lvrep/cache"
     )]
     pub cache_dir: PathBuf,
-    /// Never draw progress bars (they are also hidden when stderr is not a terminal).
+    /// No progress on stderr (bars on a terminal, else a line a minute from long work).
     #[arg(long, global = true)]
     pub no_progress: bool,
 }
