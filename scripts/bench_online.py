@@ -95,7 +95,8 @@ def latest_partial(algo, env, seed):
     if not cks:
         return None
     s = json.loads(cks[-1].read_text())
-    return {"curve": s["curve"], "steps": s["step"], "partial": True}
+    config = json.loads((run_dir(algo, env, seed) / "run.json").read_text()).get("config")
+    return {"curve": s["curve"], "steps": s["step"], "partial": True, "config": config}
 
 
 def table(a):
