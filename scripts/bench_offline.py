@@ -148,7 +148,7 @@ def checkpoint_dir(algo, dataset, seed):
     return ROOT / "runs/offline-bench" / f"{algo}-{dataset}-seed{seed}"
 
 
-def save_checkpoint(ck, key, learner, grad_step, curve, seconds):
+def save_checkpoint(ck, key, learner, curve):
     """The run after an evaluation: weights and optimizers (d3rlpy's
     `save_model`), the gradient step, the numpy, torch and Python random
     states and the curve so far, in ck/step-N/, whose `state.json` is
@@ -165,7 +165,8 @@ def save_checkpoint(ck, key, learner, grad_step, curve, seconds):
         pickle.dump({"numpy": np.random.get_state(), "torch": torch.get_rng_state(),
                      "python": random.getstate()}, f)
     (d / "state.json").write_text(json.dumps({
-        "key": key, "grad_step": grad_step, "curve": curve, "seconds": seconds}, indent=1))
+        "key": key, "grad_step": learner.grad_step, "curve": curve,
+        "seconds": curve[-1]["seconds"]}, indent=1))
     for old in ck.glob("step-*"):
         if old != d:
             shutil.rmtree(old)
@@ -200,17 +201,17 @@ def run_peer(algo, dataset, seed, a, key):
     ck = checkpoint_dir(algo, dataset, seed)
     curve, before = [], 0.0
     if resumed := load_checkpoint(ck, key):
-        d, state = resumed
+        at, state = resumed
         learner.build_with_dataset(mdp)
-        learner.load_model(str(d / "model.pt"))
+        learner.load_model(str(at / "model.pt"))
         learner.set_grad_step(state["grad_step"])
-        with open(d / "rng.pkl", "rb") as f:
+        with open(at / "rng.pkl", "rb") as f:
             rng = pickle.load(f)
         np.random.set_state(rng["numpy"])
         torch.set_rng_state(rng["torch"])
         random.setstate(rng["python"])
         curve, before = state["curve"], state["seconds"]
-        print(f"  resumed at step {curve[-1]['step']} ({d})", flush=True)
+        print(f"  resumed at step {curve[-1]['step']} ({at})", flush=True)
     done = curve[-1]["step"] if curve else 0
     start = time.perf_counter() - before
     act = lambda o: learner.predict(np.asarray(o, dtype=np.float32)[None])[0]
@@ -220,7 +221,7 @@ def run_peer(algo, dataset, seed, a, key):
         m, s = evaluate(env_id, act, a.episodes, seed)
         curve.append({"step": done + epoch * a.eval_every, "seconds": time.perf_counter() - start,
                       "return_mean": m, "return_std": s, "score": score(env_id, m)})
-        save_checkpoint(ck, key, learner, learner.grad_step, curve, curve[-1]["seconds"])
+        save_checkpoint(ck, key, learner, curve)
     return env_id, curve, time.perf_counter() - start
 
 
