@@ -8,7 +8,7 @@ use std::io::{IsTerminal, Write};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use crate::progress::{Progress, Task};
+use crate::progress::{NoProgress, Progress, Task};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 /// How often a task writes its line when stderr is not a terminal.
@@ -123,7 +123,7 @@ impl<W: Write + Send> Task for Lines<W> {
 impl Progress for Bars {
     fn task(&self, label: &str, total: Option<u64>) -> Box<dyn Task> {
         let multi = match &self.mode {
-            Mode::Off => return Box::new(Bar(ProgressBar::hidden())),
+            Mode::Off => return NoProgress.task(label, total),
             Mode::Lines => {
                 return Box::new(Lines::new(label, total, LINE_EVERY, std::io::stderr()));
             }
