@@ -17,8 +17,10 @@ runs on another version of their dataset. A d3rlpy run keeps a checkpoint
 after each evaluation in runs/offline-bench/<algo>-<dataset>-seed<seed>/
 (weights, optimizers, random states; not committed) and a stopped run starts
 again from it, to the same bits as a run without a stop
-(scripts/check-bench-resume.sh checks this); lvrep's runs start afresh.
-The report,
+(scripts/check-bench-resume.sh checks this); its run file then lists the
+steps it was resumed at (`resumed_at`), and its wall time counts the work
+the checkpoints kept, not steps redone after the stop. lvrep's runs start
+afresh. The report,
 reports/benchmarks/offline.md, gives the D4RL normalised score (mean ± std
 over seeds) of the last policy per dataset and algorithm, the average row,
 the wall time per run, and learning curves
@@ -148,10 +150,10 @@ def checkpoint_dir(algo, dataset, seed):
     return ROOT / "runs/offline-bench" / f"{algo}-{dataset}-seed{seed}"
 
 
-def save_checkpoint(ck, key, learner, curve):
+def save_checkpoint(ck, key, learner, curve, resumed_at):
     """The run after an evaluation: weights and optimizers (d3rlpy's
     `save_model`), the gradient step, the numpy, torch and Python random
-    states and the curve so far, in ck/step-N/, whose `state.json` is
+    states, the curve so far and the steps it was resumed at, in ck/step-N/, whose `state.json` is
     written last (a directory without it is not resumed from); older
     checkpoints are removed."""
     import torch
@@ -166,7 +168,7 @@ def save_checkpoint(ck, key, learner, curve):
                      "python": random.getstate()}, f)
     (d / "state.json").write_text(json.dumps({
         "key": key, "grad_step": learner.grad_step, "curve": curve,
-        "seconds": curve[-1]["seconds"]}, indent=1))
+        "seconds": curve[-1]["seconds"], "resumed_at": resumed_at}, indent=1))
     for old in ck.glob("step-*"):
         if old != d:
             shutil.rmtree(old)
@@ -199,7 +201,7 @@ def run_peer(algo, dataset, seed, a, key):
         terminals=d["terminated"].astype(np.float32), timeouts=d["truncated"].astype(np.float32))
     learner = peers()[algo]().create(device="cpu:0")
     ck = checkpoint_dir(algo, dataset, seed)
-    curve, before = [], 0.0
+    curve, before, resumed_at = [], 0.0, []
     if resumed := load_checkpoint(ck, key):
         at, state = resumed
         learner.build_with_dataset(mdp)
@@ -211,6 +213,7 @@ def run_peer(algo, dataset, seed, a, key):
         torch.set_rng_state(rng["torch"])
         random.setstate(rng["python"])
         curve, before = state["curve"], state["seconds"]
+        resumed_at = state.get("resumed_at", []) + [curve[-1]["step"]]
         print(f"  resumed at step {curve[-1]['step']} ({at})", flush=True)
     done = curve[-1]["step"] if curve else 0
     start = time.perf_counter() - before
@@ -221,8 +224,8 @@ def run_peer(algo, dataset, seed, a, key):
         m, s = evaluate(env_id, act, a.episodes, seed)
         curve.append({"step": done + epoch * a.eval_every, "seconds": time.perf_counter() - start,
                       "return_mean": m, "return_std": s, "score": score(env_id, m)})
-        save_checkpoint(ck, key, learner, curve)
-    return env_id, curve, time.perf_counter() - start
+        save_checkpoint(ck, key, learner, curve, resumed_at)
+    return env_id, curve, time.perf_counter() - start, resumed_at
 
 
 PIPELINE_HEAD = """
@@ -418,16 +421,20 @@ def main():
                         if old["settings"] == settings and old.get("dataset_sha256") == sha:
                             continue
                     print(f"{algo} on {ds}, seed {seed} ...", flush=True)
+                    run = {"algo": algo, "dataset": ds, "dataset_sha256": sha, "seed": seed,
+                           "settings": settings}
                     if algo in LVREP_PIPELINES:
                         env_id, curve, wall = run_lvrep(algo, ds, seed, a)
                     else:
-                        env_id, curve, wall = run_peer(
+                        # A resumed run's wall time counts the work its
+                        # checkpoints kept, not steps redone after a stop.
+                        env_id, curve, wall, resumed_at = run_peer(
                             algo, ds, seed, a, {"settings": settings, "dataset_sha256": sha})
+                        if resumed_at:
+                            run["resumed_at"] = resumed_at
+                    run |= {"env": env_id, "wall_seconds": wall, "final": curve[-1], "curve": curve}
                     f.parent.mkdir(parents=True, exist_ok=True)
-                    f.write_text(json.dumps({
-                        "algo": algo, "dataset": ds, "dataset_sha256": sha, "env": env_id,
-                        "seed": seed, "settings": settings, "wall_seconds": wall, "final": curve[-1],
-                        "curve": curve}, indent=1) + "\n")
+                    f.write_text(json.dumps(run, indent=1) + "\n")
                     # The run is in its file: a later --rerun starts afresh.
                     shutil.rmtree(checkpoint_dir(algo, ds, seed), ignore_errors=True)
     table(a)

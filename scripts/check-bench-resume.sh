@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Checks that a d3rlpy run of scripts/bench_offline.py stopped after a
 # checkpoint and started again gives the same evaluations, to the bit, as a
-# run without a stop (300 steps on hopper-medium, evaluated every 100).
+# run without a stop (300 steps on hopper-medium, evaluated every 100), and
+# that the resumed run's file says where it was resumed (`resumed_at`).
 #
 #     bash scripts/check-bench-resume.sh [ALGO]   # td3plusbc (default), cql, iql
 #
@@ -31,7 +32,10 @@ wait "$pid" || true
 grep -q "resumed at step 200" "$tmp/b2.log" || { cat "$tmp/b2.log"; echo "the second start did not resume" >&2; exit 1; }
 "$py" - "$tmp/a/runs/$algo/$ds/seed-0.json" "$tmp/b/runs/$algo/$ds/seed-0.json" <<'PY'
 import json, sys
-a, b = (json.load(open(f))["curve"] for f in sys.argv[1:])
+ra, rb = (json.load(open(f)) for f in sys.argv[1:])
+if "resumed_at" in ra or rb.get("resumed_at") != [200]:
+    sys.exit(f"resumed_at: {ra.get('resumed_at')} without a stop, {rb.get('resumed_at')} resumed (want none, [200])")
+a, b = ra["curve"], rb["curve"]
 for x, y in zip(a, b):
     print(f"step {x['step']}: {x['return_mean']!r} without a stop, {y['return_mean']!r} resumed")
 if [x["return_mean"] for x in a] != [y["return_mean"] for y in b]:
