@@ -153,8 +153,8 @@ def checkpoint_dir(algo, dataset, seed):
 def save_checkpoint(ck, key, learner, curve, resumed_at):
     """The run after an evaluation: weights and optimizers (d3rlpy's
     `save_model`), the gradient step, the numpy, torch and Python random
-    states, the curve so far and the steps it was resumed at, in ck/step-N/, whose `state.json` is
-    written last (a directory without it is not resumed from); older
+    states, the curve so far and the steps it was resumed at, in
+    ck/step-N/, whose `state.json` is written last (a directory without it is not resumed from); older
     checkpoints are removed."""
     import torch
     step = curve[-1]["step"]
@@ -426,8 +426,6 @@ def main():
                     if algo in LVREP_PIPELINES:
                         env_id, curve, wall = run_lvrep(algo, ds, seed, a)
                     else:
-                        # A resumed run's wall time counts the work its
-                        # checkpoints kept, not steps redone after a stop.
                         env_id, curve, wall, resumed_at = run_peer(
                             algo, ds, seed, a, {"settings": settings, "dataset_sha256": sha})
                         if resumed_at:
