@@ -154,8 +154,8 @@ def save_checkpoint(ck, key, learner, curve, resumed_at):
     """The run after an evaluation: weights and optimizers (d3rlpy's
     `save_model`), the gradient step, the numpy, torch and Python random
     states, the curve so far and the steps it was resumed at, in
-    ck/step-N/, whose `state.json` is written last (a directory without it is not resumed from); older
-    checkpoints are removed."""
+    ck/step-N/, whose `state.json` is written last (a directory without it
+    is not resumed from); older checkpoints are removed."""
     import torch
     step = curve[-1]["step"]
     d = ck / f"step-{step:08d}"
