@@ -168,7 +168,7 @@ def save_checkpoint(ck, key, learner, curve, resumed_at):
                      "python": random.getstate()}, f)
     (d / "state.json").write_text(json.dumps({
         "key": key, "grad_step": learner.grad_step, "curve": curve,
-        "seconds": curve[-1]["seconds"], "resumed_at": resumed_at}, indent=1))
+        "resumed_at": resumed_at}, indent=1))
     for old in ck.glob("step-*"):
         if old != d:
             shutil.rmtree(old)
@@ -212,7 +212,8 @@ def run_peer(algo, dataset, seed, a, key):
         np.random.set_state(rng["numpy"])
         torch.set_rng_state(rng["torch"])
         random.setstate(rng["python"])
-        curve, before = state["curve"], state["seconds"]
+        curve = state["curve"]
+        before = curve[-1]["seconds"]
         resumed_at = state.get("resumed_at", []) + [curve[-1]["step"]]
         print(f"  resumed at step {curve[-1]['step']} ({at})", flush=True)
     done = curve[-1]["step"] if curve else 0
