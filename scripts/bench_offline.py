@@ -23,7 +23,8 @@ the checkpoints kept, not steps redone after the stop. lvrep's runs start
 afresh. The report,
 reports/benchmarks/offline.md, gives the D4RL normalised score (mean ± std
 over seeds) of the last policy per dataset and algorithm, the average row,
-the wall time per run, and learning curves
+the wall time per run, each LV-Rep variant's wall time over the fastest
+d3rlpy peer's, and learning curves
 (reports/benchmarks/curves/<dataset>.svg, matplotlib).
 
 Peer settings: d3rlpy 2.8.1's algorithms with the hyperparameters of its
@@ -36,7 +37,8 @@ what the data's own actions score (not a peer in the speed ratio). `lvrep+bc`:
 LV-Rep with TD3+BC's behaviour term in its actor's loss (`bc_weight`, not in
 the paper) at ℓ = 16 (LVREP_PIPELINES). `lvrep+bc+lf`: `lvrep+bc` with the
 KL term weighted 0.01 and critics that learn their random features
-(`learn_features`). `sac+bc`: lvrep's SAC with the same
+(`learn_features`). `lvrep+bc1+lf+t0`: `lvrep+bc+lf` with the temperature
+held near 0 and `bc_weight` 1.0. `sac+bc`: lvrep's SAC with the same
 actor loss but the critic on (s, a) (`train` with `algo = "sac"`), the
 control for what the critic on φ changes.
 """
@@ -257,6 +259,10 @@ data = {{ stage = "dataset" }}
 penalty = {{ stage = "penalty" }}
 [stages.policy.train]
 {train}""" + TRAIN_BUDGET
+# The pair's fit and penalty (KL weight 0.01, ℓ = 16), its training
+# fields left to fill.
+PAIR = (LV_REP.replace("[stages.penalty]\n", "[stages.model.model]\nkl_weight = 0.01\n[stages.penalty]\n")
+        .replace("{penalty}", "[stages.penalty.penalty]\nlength_scale = 16.0\n"))
 LVREP_PIPELINES = {
     "lvrep": LV_REP.replace("{penalty}", "").replace("{train}", ""),
     # LV-Rep with TD3+BC's behaviour term in the actor's loss (`bc_weight`
@@ -268,9 +274,13 @@ LVREP_PIPELINES = {
     # `lvrep+bc` with the two changes that made online LV-Rep keep up with
     # SAC (online-notes.md): the KL term weighted 0.01 in the fit, and
     # critics that learn their random features from the prior's moments.
-    "lvrep+bc+lf": LV_REP.replace("[stages.penalty]\n", "[stages.model.model]\nkl_weight = 0.01\n[stages.penalty]\n")
-                         .replace("{penalty}", "[stages.penalty.penalty]\nlength_scale = 16.0\n")
-                         .replace("{train}", "bc_weight = 0.4\nlearn_features = true\n"),
+    "lvrep+bc+lf": PAIR.replace("{train}", "bc_weight = 0.4\nlearn_features = true\n"),
+    # `lvrep+bc+lf` with a nearly deterministic actor, as TD3+BC's (the
+    # temperature held near 0: `init_temperature` 0.001, `alpha_lr` 1e-12)
+    # and the behaviour term at TD3+BC's α = 1 (`bc_weight` 1.0): the
+    # probes of offline-notes.md (eleventh and twelfth sittings).
+    "lvrep+bc1+lf+t0": PAIR.replace("{train}", "bc_weight = 1.0\nlearn_features = true\n"
+                                               "init_temperature = 0.001\nalpha_lr = 1e-12\n"),
     "lvrep-bc": PIPELINE_HEAD + """[stages.policy]
 kind = "train"
 data = {{ stage = "dataset" }}
@@ -287,6 +297,11 @@ algo = "sac"
 bc_weight = 0.4
 """ + TRAIN_BUDGET,
 }
+
+
+# The LV-Rep pipelines among them, those that fit a model (the others are
+# lvrep's baselines).
+LV_REP_VARIANTS = [al for al, p in LVREP_PIPELINES.items() if 'kind = "fit"' in p]
 
 
 def run_lvrep(algo, dataset, seed, a):
@@ -342,7 +357,7 @@ def table(a):
     md += ["", "| dataset | behaviour | " + " | ".join(algos) + " |",
            "|---|---|" + "---|" * len(algos)]
     per_algo = {al: [] for al in algos}
-    ratios = []  # LV-Rep's mean wall time over the fastest peer's, per dataset
+    ratios = []  # each LV-Rep's mean wall time over the fastest d3rlpy peer's, per dataset
     for ds in sorted(rows):
         cells, wall = [], {}
         for al in algos:
@@ -359,19 +374,23 @@ def table(a):
                      if manifest.exists() else "–")
         md.append(f"| {ds} | {behaviour} | " + " | ".join(cells) + " |")
         peers_wall = [w for al, w in wall.items() if al not in LVREP_PIPELINES]
-        if "lvrep" in wall and peers_wall:
-            ratios.append(f"{ds} {wall['lvrep'] / min(peers_wall):.1f}×")
+        lv_rep = [al for al in wall if al in LV_REP_VARIANTS]
+        if lv_rep and peers_wall:
+            ratios.append(f"{ds}: " + ", ".join(
+                f"{al} {wall[al] / min(peers_wall):.1f}×" for al in lv_rep))
     n = len(rows)
     md.append("| average | | " + " | ".join(
         f"{np.mean(per_algo[al]):.1f}" if len(per_algo[al]) == n else "–" for al in algos) + " |")
     if ratios:
-        md += ["", "Wall time of LV-Rep over the fastest peer's (above 1: LV-Rep is slower): "
-               + ", ".join(ratios) + "."]
+        md += ["", "Wall time of LV-Rep over the fastest d3rlpy peer's (above 1: LV-Rep is slower): "
+               + "; ".join(ratios) + "."]
     md += ["", "Learning curves (normalised score of the evaluations during training, mean over seeds):", ""]
     curves = a.results / "curves"
     curves.mkdir(parents=True, exist_ok=True)
     import matplotlib
     matplotlib.use("Agg")
+    # Fixed ids and no date: an SVG changes only when its curves do.
+    matplotlib.rcParams["svg.hashsalt"] = "lvrep"
     import matplotlib.pyplot as plt
     for ds in sorted(rows):
         fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -383,7 +402,7 @@ def table(a):
         ax.set(title=ds, xlabel="gradient step", ylabel="D4RL normalised score")
         ax.legend()
         fig.tight_layout()
-        fig.savefig(curves / f"{ds}.svg")
+        fig.savefig(curves / f"{ds}.svg", metadata={"Date": None})
         plt.close(fig)
         md.append(f"![{ds}](curves/{ds}.svg)")
     # What was measured and what it means, written by hand beside the runs.

@@ -139,6 +139,8 @@ def table(a):
     try:
         import matplotlib
         matplotlib.use("Agg")
+        # Fixed ids and no date: an SVG changes only when its curves do.
+        matplotlib.rcParams["svg.hashsalt"] = "lvrep"
         import matplotlib.pyplot as plt
         curves = a.results / "curves"
         curves.mkdir(parents=True, exist_ok=True)
@@ -153,7 +155,7 @@ def table(a):
             ax.set(title=env, xlabel="environment step", ylabel="return")
             ax.legend()
             fig.tight_layout()
-            fig.savefig(curves / f"online-{env}.svg")
+            fig.savefig(curves / f"online-{env}.svg", metadata={"Date": None})
             plt.close(fig)
             md.append(f"\n![{env}](curves/online-{env}.svg)")
     except ImportError:
