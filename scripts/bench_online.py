@@ -8,8 +8,12 @@ comparison of the paper's Table 1 on today's environments.
     python3 scripts/bench_online.py --table --partial  # also report unfinished runs (marked)
 
 Each run is `lvrep online` into runs/online-bench/<algo>-<env>-seed<seed>/
-(resumed when the directory holds it, so a stopped sitting continues); a
-finished run's online.json is copied to
+(resumed when the directory holds it, so a stopped sitting continues; a
+directory of other settings is refused by lvrep and must be moved away); a
+run counts as done when its committed result records the config that the
+flags and --config resolve to (`lvrep online --print-config`), so changed
+settings run again and replace the result when they end; a finished run's
+online.json is copied to
 reports/benchmarks/online-runs/<algo>-<env>-seed<seed>.json (committed), from
 which reports/benchmarks/online.md is written: the mean return of the
 evaluations at the budget (mean ± std over seeds), the paper's number for
@@ -75,12 +79,54 @@ def result_file(a, algo, env, seed):
     return a.results / "online-runs" / f"{algo}-{env}-seed{seed}.json"
 
 
-def run(a, algo, env, seed):
+def online_args(a, algo, env, seed, config=True):
+    """`lvrep online` for one run (without --out), with --config unless told not."""
     exe = os.environ.get("LVREP", str(ROOT / "target/release/lvrep"))
-    args = [exe, "online", "--env", env, "--algo", algo,
-            "--steps", str(a.steps), "--seed", str(seed), "--out", str(run_dir(algo, env, seed))]
-    if a.config:
+    args = [exe, "online", "--env", env, "--algo", algo, "--steps", str(a.steps), "--seed", str(seed)]
+    if config and a.config:
         args += ["--config", str(a.config)]
+    return args
+
+
+def resolved_config(args):
+    """The config `lvrep online ARGS` would run (`--print-config`)."""
+    p = subprocess.run(args + ["--print-config"], capture_output=True, text=True)
+    if p.returncode != 0:
+        sys.exit(f"{' '.join(args)} --print-config failed:\n{p.stderr}")
+    return json.loads(p.stdout)
+
+
+def with_defaults(have, default):
+    """`have` with the fields it lacks taken from `default` (a run made
+    before a field existed had its default)."""
+    out = dict(have)
+    for k, v in default.items():
+        if k not in out:
+            out[k] = v
+        elif isinstance(v, dict) and isinstance(out[k], dict):
+            out[k] = with_defaults(out[k], v)
+    return out
+
+
+def done(a, algo, env, seed):
+    """Whether the committed result is this invocation's run: its recorded
+    config is the one these flags and --config resolve to. A result of
+    other settings is made again (and replaced when the new run ends)."""
+    f = result_file(a, algo, env, seed)
+    if not f.exists():
+        return False
+    have = json.loads(f.read_text()).get("config") or {}
+    want = resolved_config(online_args(a, algo, env, seed))
+    default = resolved_config(online_args(a, algo, env, seed, config=False))
+    if with_defaults(have, default) == want:
+        return True
+    print(f"{f} holds a run of other settings: running these (the file is replaced "
+          "when the run ends)", flush=True)
+    return False
+
+
+def run(a, algo, env, seed):
+    args = online_args(a, algo, env, seed) + ["--out", str(run_dir(algo, env, seed))]
     print(" ".join(args), flush=True)
     if subprocess.run(args).returncode != 0:
         sys.exit(f"lvrep online {algo} {env} seed {seed} failed")
@@ -185,7 +231,7 @@ def main():
         for env in a.envs.split(","):
             for algo in a.algos.split(","):
                 for seed in map(int, a.seeds.split(",")):
-                    if not result_file(a, algo, env, seed).exists():
+                    if not done(a, algo, env, seed):
                         run(a, algo, env, seed)
     table(a)
 

@@ -269,8 +269,11 @@ pub struct OnlineArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// The run directory (checkpoints/, policy/, best/, replay.parquet, online.json, curve.csv); a directory holding this run resumes it.
-    #[arg(short, long)]
-    pub out: PathBuf,
+    #[arg(short, long, required_unless_present = "print_config")]
+    pub out: Option<PathBuf>,
+    /// Print the config this invocation resolves to (the `config` that online.json records: defaults, the TOML, the flags), as one JSON line, and exit without running.
+    #[arg(long)]
+    pub print_config: bool,
 }
 
 #[derive(Debug, Args)]

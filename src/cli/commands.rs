@@ -769,11 +769,19 @@ fn online(g: &Global, bars: &Bars, a: OnlineArgs) -> Result<()> {
     if let Some(s) = a.seed {
         config.seed = s;
     }
-    let r = crate::policy::online::run(env, &config, &a.out, bars)?;
+    if a.print_config {
+        config.validate()?;
+        println!("{}", serde_json::to_string(&config)?);
+        return Ok(());
+    }
+    let out = a
+        .out
+        .ok_or_else(|| UsageError("--out: the run directory is needed to run".into()))?;
+    let r = crate::policy::online::run(env, &config, &out, bars)?;
     if g.json {
         println!(
             "{}",
-            serde_json::json!({"type": "online", "out": a.out, "env": r.env, "steps": r.steps,
+            serde_json::json!({"type": "online", "out": out, "env": r.env, "steps": r.steps,
                 "episodes": r.episodes, "resumed_from": r.resumed_from, "last": r.last,
                 "best_step": r.best_step, "best": r.best, "steps_per_second": r.steps_per_second})
         );
@@ -797,7 +805,7 @@ fn online(g: &Global, bars: &Bars, a: OnlineArgs) -> Result<()> {
         score(&r.last)
     );
     println!("best at step {}: {}", r.best_step, score(&r.best));
-    println!("wrote {}", a.out.display());
+    println!("wrote {}", out.display());
     Ok(())
 }
 

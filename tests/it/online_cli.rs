@@ -81,6 +81,27 @@ fn online_sac_writes_checkpoints_and_its_replay_and_resumes_to_the_same_bits() {
     assert_eq!(r["steps"], 300);
     assert!(r["resumed_from"].is_null());
     let report = read_json(&dir.join("a/online.json"));
+    // `--print-config` resolves the flags and the TOML to the config the
+    // run records, and runs nothing.
+    let printed = json_line(
+        &lvrep(dir)
+            .args([
+                "online",
+                "--env",
+                "Hopper-v5",
+                "--algo",
+                "sac",
+                "--steps",
+                "300",
+                "--config",
+                "online.toml",
+                "--print-config",
+            ])
+            .output()
+            .unwrap(),
+    );
+    assert_eq!(printed, report["config"]);
+    assert_eq!(printed["batch_size"], 32);
     let curve = report["curve"].as_array().unwrap();
     assert_eq!(
         curve
@@ -230,6 +251,21 @@ fn online_bad_input_is_exit_code_1() {
         ],
     );
     assert!(e.contains("checkpoint_every"), "{e}");
+    let e = run_bad(
+        dir,
+        &[
+            "online",
+            "--env",
+            "Hopper-v5",
+            "--config",
+            "zero.toml",
+            "--print-config",
+        ],
+    );
+    assert!(e.contains("checkpoint_every"), "{e}");
+    let e = run_bad(dir, &["online", "--env", "Hopper-v5"]);
+    assert!(e.contains("--out"), "{e}");
+    assert!(!dir.join("x").exists());
     std::fs::write(dir.join("typo.toml"), "stepz = 3\n").unwrap();
     let e = run_bad(
         dir,
