@@ -145,6 +145,18 @@ def latest_partial(algo, env, seed):
     return {"curve": s["curve"], "steps": s["step"], "partial": True, "config": config}
 
 
+def mean_std(xs):
+    mean = sum(xs) / len(xs)
+    return f"{mean:.1f} ± {(sum((x - mean) ** 2 for x in xs) / len(xs)) ** 0.5:.1f}"
+
+
+def late_mean(r):
+    """The mean return of a run's evaluations after 3/4 of its steps."""
+    end = r["curve"][-1]["step"]
+    late = [c["eval"]["return_mean"] for c in r["curve"] if c["step"] > 0.75 * end]
+    return sum(late) / len(late)
+
+
 def table(a):
     runs = {}
     for f in sorted((a.results / "online-runs").glob("*.json")):
@@ -160,23 +172,24 @@ def table(a):
                 runs[key] = p
     md = ["# Online benchmark: LV-Rep against SAC", "",
           "Mean return of the deterministic policy's evaluation at the last step",
-          "(10 episodes), mean ± std over seeds; the paper's Table 1 (200k steps,",
-          "MBBL's task versions, 4 seeds) beside it. Made by `scripts/bench_online.py`;",
-          "the runs are in `reports/benchmarks/online-runs/`.", "",
-          "| env | algorithm | steps | seeds | return | paper | wall time | settings |",
-          "|---|---|---|---|---|---|---|---|"]
+          "(10 episodes), mean ± std over seeds; beside it the mean of each run's",
+          "evaluations in the last quarter of its steps (steadier than one evaluation",
+          "where a policy's return swings between neighbouring evaluations), and the",
+          "paper's Table 1 (200k steps, MBBL's task versions, 4 seeds). Made by",
+          "`scripts/bench_online.py`; the runs are in `reports/benchmarks/online-runs/`.", "",
+          "| env | algorithm | steps | seeds | return | last quarter | paper | wall time | settings |",
+          "|---|---|---|---|---|---|---|---|---|"]
     groups = {}
     for (algo, env, seed), r in runs.items():
         groups.setdefault((env, algo), []).append(r)
     for (env, algo), rs in sorted(groups.items()):
         last = [r["curve"][-1]["eval"]["return_mean"] for r in rs]
-        mean = sum(last) / len(last)
-        std = (sum((x - mean) ** 2 for x in last) / len(last)) ** 0.5
+        quarter = [late_mean(r) for r in rs]
         steps = max(r.get("steps", 0) for r in rs)
         wall = [r["curve"][-1]["seconds"] for r in rs]
         paper = PAPER.get((algo, env.split("-")[0]))
         mark = " (unfinished)" if any(r.get("partial") for r in rs) else ""
-        md.append(f"| {env} | {algo} | {steps}{mark} | {len(rs)} | {mean:.1f} ± {std:.1f} | "
+        md.append(f"| {env} | {algo} | {steps}{mark} | {len(rs)} | {mean_std(last)} | {mean_std(quarter)} | "
                   + (f"{paper[0]} ± {paper[1]}" if paper else "–")
                   + f" | {sum(wall) / len(wall) / 3600:.1f} h | {settings(algo, rs)} |")
     md += ["", "Why ours may differ from the paper: Gymnasium's v5 tasks, not MBBL's",
