@@ -16,7 +16,8 @@ settings run again and replace the result when they end; a finished run's
 online.json is copied to
 reports/benchmarks/online-runs/<algo>-<env>-seed<seed>.json (committed), from
 which reports/benchmarks/online.md is written: the mean return of the
-evaluations at the budget (mean ± std over seeds), the paper's number for
+evaluations at the budget and of those in the last quarter of the steps
+(mean ± std over seeds), the paper's number for
 the same algorithm and task, the wall time, the hand-written notes
 (reports/benchmarks/online-notes.md), and the learning curves
 (reports/benchmarks/curves/online-<env>.svg, lvrep's own plot would need a
