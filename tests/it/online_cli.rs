@@ -15,23 +15,26 @@ use lvrep::dataset::parquet::load;
 
 const CONFIG: &str = "start_steps = 100\nbatch_size = 32\nactor_hidden = [16, 16]\ncritic_hidden = [16, 16]\neval_every = 100\neval_episodes = 2\ncheckpoint_every = 100\nseed = 3\n";
 
+/// `online` SAC on Hopper-v5 for `steps` with online.toml, then `extra`.
+fn sac_args<'a>(steps: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec![
+        "online",
+        "--env",
+        "Hopper-v5",
+        "--algo",
+        "sac",
+        "--steps",
+        steps,
+        "--config",
+        "online.toml",
+    ];
+    args.extend(extra);
+    args
+}
+
 fn online(dir: &Path, out: &str, steps: u64) -> serde_json::Value {
-    run_ok(
-        dir,
-        &[
-            "online",
-            "--env",
-            "Hopper-v5",
-            "--algo",
-            "sac",
-            "--steps",
-            &steps.to_string(),
-            "--config",
-            "online.toml",
-            "--out",
-            out,
-        ],
-    )
+    let steps = steps.to_string();
+    run_ok(dir, &sac_args(&steps, &["--out", out]))
 }
 
 fn checkpoint(dir: &Path, out: &str, step: u64) -> PathBuf {
@@ -85,18 +88,7 @@ fn online_sac_writes_checkpoints_and_its_replay_and_resumes_to_the_same_bits() {
     // run records, and runs nothing.
     let printed = json_line(
         &lvrep(dir)
-            .args([
-                "online",
-                "--env",
-                "Hopper-v5",
-                "--algo",
-                "sac",
-                "--steps",
-                "300",
-                "--config",
-                "online.toml",
-                "--print-config",
-            ])
+            .args(sac_args("300", &["--print-config"]))
             .output()
             .unwrap(),
     );
@@ -238,31 +230,13 @@ fn online_bad_input_is_exit_code_1() {
     assert!(e.contains("--algo td3"), "{e}");
 
     std::fs::write(dir.join("zero.toml"), "checkpoint_every = 0\n").unwrap();
-    let e = run_bad(
-        dir,
-        &[
-            "online",
-            "--env",
-            "Hopper-v5",
-            "--config",
-            "zero.toml",
-            "--out",
-            "x",
-        ],
-    );
-    assert!(e.contains("checkpoint_every"), "{e}");
-    let e = run_bad(
-        dir,
-        &[
-            "online",
-            "--env",
-            "Hopper-v5",
-            "--config",
-            "zero.toml",
-            "--print-config",
-        ],
-    );
-    assert!(e.contains("checkpoint_every"), "{e}");
+    // A bad config fails a run and `--print-config` alike.
+    for last in [&["--out", "x"][..], &["--print-config"]] {
+        let mut args = vec!["online", "--env", "Hopper-v5", "--config", "zero.toml"];
+        args.extend(last);
+        let e = run_bad(dir, &args);
+        assert!(e.contains("checkpoint_every"), "{e}");
+    }
     let e = run_bad(dir, &["online", "--env", "Hopper-v5"]);
     assert!(e.contains("--out"), "{e}");
     assert!(!dir.join("x").exists());
@@ -408,21 +382,6 @@ fn lvrep_run_resumes(dir: &Path, extra: &str) {
     assert_eq!(r["resumed_from"], 200);
     same_run(dir, "a", "b");
     // Plain SAC on the same seed is another run.
-    let e = run_bad(
-        dir,
-        &[
-            "online",
-            "--env",
-            "Hopper-v5",
-            "--algo",
-            "sac",
-            "--steps",
-            "300",
-            "--config",
-            "online.toml",
-            "--out",
-            "a",
-        ],
-    );
+    let e = run_bad(dir, &sac_args("300", &["--out", "a"]));
     assert!(e.contains("algo"), "{e}");
 }
