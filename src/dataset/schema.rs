@@ -416,40 +416,68 @@ impl Transitions {
         RecordBatch::try_new(schema, columns)
     }
 
-    /// Appends the rows of a record batch in the dataset schema.
+    /// Appends the rows of a record batch in the dataset schema. Columns
+    /// are found by name, in any order. A vector column's list items may
+    /// have any name (pyarrow writes `element`, arrow-rs `item`) and may be
+    /// declared nullable, so long as no value is null; `timestamp_ns` may
+    /// be left out (all null).
     pub fn extend_from_batch(&mut self, batch: &RecordBatch) -> Result<(), String> {
         let expected = arrow_schema(self.obs_dim, self.act_dim);
-        let fields_match = batch.schema().fields().len() == expected.fields().len()
-            && batch
-                .schema()
+        let schema = batch.schema();
+        if let Some(f) = schema
+            .fields()
+            .iter()
+            .find(|f| expected.field_with_name(f.name()).is_err())
+        {
+            let names: Vec<&str> = expected
                 .fields()
                 .iter()
-                .zip(expected.fields())
-                .all(|(a, b)| a.name() == b.name() && a.data_type() == b.data_type());
-        if !fields_match {
+                .map(|f| f.name().as_str())
+                .collect();
             return Err(format!(
-                "schema does not match the lvrep transition schema (obs_dim {}, act_dim {}): {:?}",
-                self.obs_dim,
-                self.act_dim,
-                batch
-                    .schema()
-                    .fields()
-                    .iter()
-                    .map(|f| format!("{}: {}", f.name(), f.data_type()))
-                    .collect::<Vec<_>>()
+                "column `{}` is not in the lvrep transition schema ({})",
+                f.name(),
+                names.join(", ")
             ));
         }
-        fn col<T: 'static>(b: &RecordBatch, i: usize) -> &T {
-            b.column(i)
+        let n = batch.num_rows();
+        let mut cols: Vec<ArrayRef> = Vec::with_capacity(expected.fields().len());
+        for want in expected.fields() {
+            let Ok(i) = schema.index_of(want.name()) else {
+                if want.is_nullable() {
+                    cols.push(arrow::array::new_null_array(want.data_type(), n));
+                    continue;
+                }
+                return Err(format!("column `{}` is missing", want.name()));
+            };
+            let (got, col) = (schema.field(i), batch.column(i));
+            if !same_type(got.data_type(), want.data_type()) {
+                return Err(format!(
+                    "column `{}` is {}, not {} (obs_dim {}, act_dim {})",
+                    want.name(),
+                    got.data_type(),
+                    want.data_type(),
+                    self.obs_dim,
+                    self.act_dim
+                ));
+            }
+            let item_nulls = col
+                .as_any()
+                .downcast_ref::<FixedSizeListArray>()
+                .map_or(0, |l| l.values().null_count());
+            if !want.is_nullable() && col.null_count() + item_nulls > 0 {
+                return Err(format!("column `{}` has nulls", want.name()));
+            }
+            cols.push(col.clone());
+        }
+        fn col<T: 'static>(cols: &[ArrayRef], i: usize) -> &T {
+            cols[i]
                 .as_any()
                 .downcast_ref::<T>()
                 .expect("type checked against the schema")
         }
-        fn floats(b: &RecordBatch, i: usize, out: &mut Vec<f32>) -> Result<(), String> {
-            let list = col::<FixedSizeListArray>(b, i);
-            if list.null_count() > 0 {
-                return Err(format!("column {} has nulls", b.schema().field(i).name()));
-            }
+        fn floats(cols: &[ArrayRef], i: usize, out: &mut Vec<f32>) {
+            let list = col::<FixedSizeListArray>(cols, i);
             let values = list
                 .values()
                 .as_any()
@@ -458,29 +486,39 @@ impl Transitions {
             let dim = list.value_length() as usize;
             let off = list.offset() * dim;
             out.extend_from_slice(&values.values()[off..off + list.len() * dim]);
-            Ok(())
         }
         self.episode
-            .extend(col::<UInt32Array>(batch, 0).values().iter());
+            .extend(col::<UInt32Array>(&cols, 0).values().iter());
         self.step
-            .extend(col::<UInt32Array>(batch, 1).values().iter());
-        floats(batch, 2, &mut self.obs)?;
-        floats(batch, 3, &mut self.action)?;
+            .extend(col::<UInt32Array>(&cols, 1).values().iter());
+        floats(&cols, 2, &mut self.obs);
+        floats(&cols, 3, &mut self.action);
         self.reward
-            .extend(col::<Float32Array>(batch, 4).values().iter());
-        floats(batch, 5, &mut self.next_obs)?;
+            .extend(col::<Float32Array>(&cols, 4).values().iter());
+        floats(&cols, 5, &mut self.next_obs);
         self.terminated.extend(
-            col::<BooleanArray>(batch, 6)
+            col::<BooleanArray>(&cols, 6)
                 .iter()
                 .map(|b| b.unwrap_or(false)),
         );
         self.truncated.extend(
-            col::<BooleanArray>(batch, 7)
+            col::<BooleanArray>(&cols, 7)
                 .iter()
                 .map(|b| b.unwrap_or(false)),
         );
-        self.timestamp_ns.extend(col::<Int64Array>(batch, 8).iter());
+        self.timestamp_ns.extend(col::<Int64Array>(&cols, 8).iter());
         Ok(())
+    }
+}
+
+/// Equal Arrow types, but for the name and nullability of a list's item
+/// field (the values' nulls are checked separately).
+fn same_type(got: &DataType, want: &DataType) -> bool {
+    match (got, want) {
+        (DataType::FixedSizeList(g, n), DataType::FixedSizeList(w, m)) => {
+            n == m && g.data_type() == w.data_type()
+        }
+        _ => got == want,
     }
 }
 
@@ -557,5 +595,72 @@ mod tests {
         assert_eq!(back, t);
         let mut wrong = Transitions::new(3, 1);
         assert!(wrong.extend_from_batch(&batch).is_err());
+    }
+
+    /// A batch as another writer may give it: columns reversed, list items
+    /// named `element` and nullable (pyarrow's default), no `timestamp_ns`.
+    fn foreign(batch: &RecordBatch) -> (Vec<Arc<Field>>, Vec<ArrayRef>) {
+        let element = Arc::new(Field::new("element", DataType::Float32, true));
+        let (mut fields, mut cols) = (vec![], vec![]);
+        for (f, c) in batch.schema().fields().iter().zip(batch.columns()).rev() {
+            if f.name() == "timestamp_ns" {
+                continue;
+            }
+            let c: ArrayRef = match c.as_any().downcast_ref::<FixedSizeListArray>() {
+                Some(l) => Arc::new(
+                    FixedSizeListArray::try_new(
+                        element.clone(),
+                        l.value_length(),
+                        l.values().clone(),
+                        None,
+                    )
+                    .unwrap(),
+                ),
+                None => c.clone(),
+            };
+            fields.push(Arc::new(Field::new(f.name(), c.data_type().clone(), true)));
+            cols.push(c);
+        }
+        (fields, cols)
+    }
+
+    #[test]
+    fn columns_by_name_any_item_name_and_no_timestamps() {
+        let t = build(&[row(0, 0, 1.0, false), row(0, 1, 2.0, true)]).normalise();
+        let (fields, cols) = foreign(&t.to_record_batch(0, t.len()).unwrap());
+        let batch = RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).unwrap();
+        let mut back = Transitions::new(2, 1);
+        back.extend_from_batch(&batch).unwrap();
+        assert_eq!(back, t);
+    }
+
+    #[test]
+    fn nulls_missing_and_extra_columns_are_named() {
+        let t = build(&[row(0, 0, 1.0, false), row(0, 1, 2.0, true)]).normalise();
+        let (fields, cols) = foreign(&t.to_record_batch(0, t.len()).unwrap());
+        let at = |name: &str| fields.iter().position(|f| f.name() == name).unwrap();
+        let read = |fields: Vec<Arc<Field>>, cols: Vec<ArrayRef>| {
+            let batch = RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).unwrap();
+            Transitions::new(2, 1)
+                .extend_from_batch(&batch)
+                .unwrap_err()
+        };
+        let mut c = cols.clone();
+        c[at("reward")] = Arc::new(Float32Array::from(vec![Some(1.0), None]));
+        assert_eq!(read(fields.clone(), c), "column `reward` has nulls");
+        let obs = at("obs");
+        let mut c = cols.clone();
+        let values = Float32Array::from(vec![Some(1.0), None, Some(2.0), Some(3.0)]);
+        let element = Arc::new(Field::new("element", DataType::Float32, true));
+        c[obs] = Arc::new(FixedSizeListArray::try_new(element, 2, Arc::new(values), None).unwrap());
+        assert_eq!(read(fields.clone(), c), "column `obs` has nulls");
+        let (mut f, mut c) = (fields.clone(), cols.clone());
+        f.remove(at("step"));
+        c.remove(at("step"));
+        assert_eq!(read(f, c), "column `step` is missing");
+        let (mut f, mut c) = (fields.clone(), cols.clone());
+        f.push(Arc::new(Field::new("extra", DataType::UInt32, false)));
+        c.push(Arc::new(UInt32Array::from(vec![0, 1])));
+        assert!(read(f, c).starts_with("column `extra` is not in the lvrep transition schema"));
     }
 }

@@ -192,6 +192,50 @@ fn several_inputs_are_concatenated_with_episodes_renumbered() {
     assert_eq!(meta.source[1].format, "d4rl");
 }
 
+/// A dataset that pyarrow rewrote with its defaults (list items named
+/// `element`, nullable fields), columns in reverse order and without
+/// lvrep's metadata, ingests to the same transitions.
+#[test]
+fn a_dataset_rewritten_by_pyarrow_ingests_the_same() {
+    let dir = tempfile::tempdir().unwrap();
+    let (ours, _) = ingest_ok(dir.path(), "transition-json-zstd.mcap", &[]);
+    let foreign = dir.path().join("foreign.parquet");
+    let py = std::process::Command::new(python())
+        .arg("-c")
+        .arg(
+            "import sys, pyarrow as pa, pyarrow.parquet as pq\n\
+             t = pq.read_table(sys.argv[1])\n\
+             t = t.select(t.column_names[::-1]).replace_schema_metadata(None)\n\
+             t = t.cast(pa.schema([pa.field(f.name, f.type) for f in t.schema]))\n\
+             pq.write_table(t, sys.argv[2])\n\
+             s = pq.read_schema(sys.argv[2])\n\
+             assert s.field('obs').type.value_field.name == 'element', s\n\
+             assert s.field('reward').nullable and s.metadata is None, s\n",
+        )
+        .arg(&ours)
+        .arg(&foreign)
+        .output()
+        .unwrap();
+    assert!(
+        py.status.success(),
+        "{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let back = dir.path().join("back.parquet");
+    run_ok(
+        dir.path(),
+        &[
+            "ingest",
+            foreign.to_str().unwrap(),
+            "--out",
+            back.to_str().unwrap(),
+        ],
+    );
+    let (_, a) = lvrep::dataset::parquet::load(&ours).unwrap();
+    let (_, b) = lvrep::dataset::parquet::load(&back).unwrap();
+    assert!(a == b, "pyarrow's rewrite changed the transitions");
+}
+
 #[test]
 fn inputs_with_different_dimensions_are_an_error() {
     let dir = tempfile::tempdir().unwrap();
