@@ -507,6 +507,15 @@ fn penalty(g: &Global, bars: &Bars, a: PenaltyArgs) -> Result<()> {
         r["lambda"],
         r["alpha"]
     );
+    // (absent from a penalty that an older build cached)
+    let sep = &r["separation"];
+    if let (Some(ratio), Some(above)) = (sep["mean_ratio"].as_f64(), sep["fraction_above"].as_f64())
+    {
+        println!(
+            "b at random actions in the data's range: mean {ratio:.2}× the data's, above it at {:.1}% of states",
+            100.0 * above
+        );
+    }
     let note = if outcome.reused { " (cached)" } else { "" };
     println!("wrote {}{note}", out.display());
     Ok(())

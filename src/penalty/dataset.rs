@@ -193,16 +193,69 @@ pub fn query(
     Ok(b)
 }
 
+/// How far b singles out actions the data lacks: b at actions drawn
+/// uniformly from an action box, at the data's own states, against b at
+/// the data's actions. A penalty that cannot tell the two apart
+/// (`fraction_above` near 0.5, `mean_ratio` near 1) keeps no policy in the
+/// data's support, whatever its weight.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Separation {
+    /// Mean b at the random actions over mean b at the data's.
+    pub mean_ratio: f64,
+    /// The fraction of rows whose random action has the larger b.
+    pub fraction_above: f64,
+}
+
+/// Each action dimension's (minimum, maximum) over the rows of `act`.
+pub fn action_range(act: &[f32], act_dim: usize) -> (Vec<f32>, Vec<f32>) {
+    let d = act_dim.max(1);
+    let (mut lo, mut hi) = (vec![f32::INFINITY; d], vec![f32::NEG_INFINITY; d]);
+    for a in act.chunks_exact(d) {
+        for (j, &x) in a.iter().enumerate() {
+            (lo[j], hi[j]) = (lo[j].min(x), hi[j].max(x));
+        }
+    }
+    (lo, hi)
+}
+
+/// [`Separation`] of `penalty` over the rows `obs`/`act`, whose b is `b`,
+/// with the random actions drawn from `seed` uniformly in `[lo, hi]`.
+pub fn separation(
+    model: &LatentModel,
+    penalty: &Penalty,
+    (obs, act, b): (&[f32], &[f32], &[f64]),
+    (lo, hi): (&[f32], &[f32]),
+    seed: u64,
+    progress: &dyn Progress,
+) -> Result<Separation> {
+    let random = uniform_actions(act.len(), (lo, hi), seed);
+    let b_random = query(model, penalty, obs, &random, progress)?;
+    let above = b_random.iter().zip(b).filter(|(r, d)| r > d).count();
+    Ok(Separation {
+        mean_ratio: b_random.iter().sum::<f64>() / b.iter().sum::<f64>(),
+        fraction_above: above as f64 / b.len().max(1) as f64,
+    })
+}
+
+/// `len` values, row after row of `lo.len()` dimensions, each uniform in
+/// its `[lo, hi]`.
+fn uniform_actions(len: usize, (lo, hi): (&[f32], &[f32]), seed: u64) -> Vec<f32> {
+    use rand::{RngExt, SeedableRng};
+    let d = lo.len().max(1);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..len)
+        .map(|i| lo[i % d] + (hi[i % d] - lo[i % d]) * rng.random::<f32>())
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::model::tests::{linear_gaussian_with, small};
     use crate::progress::NoProgress;
-    use rand::{RngExt, SeedableRng};
 
-    /// Logged actions cover [-0.2, 0.2]²; actions drawn uniformly from the
-    /// whole box [-1, 1]² are mostly far from the data, so their mean b
-    /// must be well above the logged actions' (both latent kinds).
+    /// b at random actions of the box [-1, 1]² must be well above b at the
+    /// logged actions, which cover [-0.2, 0.2]² (both latent kinds).
     fn random_actions_are_penalised_more(kind: LatentKind) {
         let (data, meta) = linear_gaussian_with(40, 50, 5, 0.2);
         let model = crate::model::fit(&data, &meta, &small(kind), &NoProgress)
@@ -216,18 +269,42 @@ mod tests {
         let again = query(&model, &penalty, &data.obs, &data.action, &NoProgress).unwrap();
         assert_eq!(b, again);
 
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
-        let random: Vec<f32> = (0..data.action.len())
-            .map(|_| 2.0 * rng.random::<f32>() - 1.0)
-            .collect();
+        // Logged actions cover [-0.2, 0.2]²; actions drawn uniformly from
+        // the whole box [-1, 1]² are mostly far from the data.
+        let unit = ([-1.0f32; 2], [1.0f32; 2]);
+        let sep = separation(
+            &model,
+            &penalty,
+            (&data.obs, &data.action, &b),
+            (&unit.0, &unit.1),
+            9,
+            &NoProgress,
+        )
+        .unwrap();
+        // The direct computation, on the same random actions.
+        let random = uniform_actions(data.action.len(), (&unit.0, &unit.1), 9);
+        assert!(random.iter().all(|x| (-1.0..=1.0).contains(x)));
+        assert!(random.iter().filter(|x| x.abs() > 0.2).count() > random.len() / 2);
         let b_random = query(&model, &penalty, &data.obs, &random, &NoProgress).unwrap();
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-        let (logged, far) = (mean(&b), mean(&b_random));
-        eprintln!("{kind:?}: mean b logged {logged:.5}, random {far:.5}");
+        let above = b_random.iter().zip(&b).filter(|(r, d)| r > d).count();
+        let ratio = mean(&b_random) / mean(&b);
         assert!(
-            far > 3.0 * logged,
-            "{kind:?}: b at random actions ({far}) must be well above b at logged ones ({logged})"
+            (sep.mean_ratio - ratio).abs() <= 1e-12 * ratio,
+            "{sep:?} against {ratio}"
         );
+        assert_eq!(sep.fraction_above, above as f64 / b.len() as f64);
+        eprintln!("{kind:?}: {sep:?}");
+        assert!(
+            sep.mean_ratio > 3.0 && sep.fraction_above > 0.8,
+            "{kind:?}: b at random actions must be well above b at logged ones: {sep:?}"
+        );
+    }
+
+    #[test]
+    fn action_range_is_per_dimension() {
+        let act = [0.5f32, -1.0, -0.25, 2.0, 0.0, 0.0];
+        assert_eq!(action_range(&act, 2), (vec![-0.25, -1.0], vec![0.5, 2.0]));
     }
 
     #[test]

@@ -27,6 +27,7 @@ use super::fit::DataRef;
 use super::{Context, Error, Stage};
 use crate::model::LatentModel;
 use crate::model::checkpoint::{CONFIG_FILE, WEIGHTS_FILE};
+use crate::penalty::dataset::Separation;
 use crate::penalty::{PenaltyConfig, PenaltyMeta};
 
 /// The penalty's factor and feature parameters.
@@ -99,6 +100,9 @@ impl Distribution {
 pub struct PenaltyReport<'a> {
     pub penalty: &'a PenaltyMeta,
     pub b: &'a Distribution,
+    /// b at uniform random actions in the data's action range (drawn from
+    /// the penalty's `seed` + 2), at the data's states, against b there.
+    pub separation: &'a Separation,
     pub config: &'a PenaltyConfig,
 }
 
@@ -183,9 +187,19 @@ impl Stage for PenaltyStage {
             std::fs::copy(&from, &to).map_err(|e| Error::Io(crate::io::Error::io(&from, e)))?;
         }
         let dist = Distribution::of(&b);
+        let (lo, hi) = crate::penalty::dataset::action_range(&data.action, data.act_dim);
+        let separation = crate::penalty::dataset::separation(
+            &model,
+            &penalty,
+            (&data.obs, &data.action, &b),
+            (&lo, &hi),
+            self.config.penalty.seed.wrapping_add(2),
+            ctx.progress,
+        )?;
         let report = PenaltyReport {
             penalty: &meta,
             b: &dist,
+            separation: &separation,
             config: &self.config.penalty,
         };
         super::write_json(&ctx.out_dir.join(REPORT_FILE), &report)?;
@@ -200,7 +214,10 @@ impl Stage for PenaltyStage {
         if self.config.export_features {
             write_features(&ctx.out_dir.join(FEATURES_FILE), &model, &penalty, &data)?;
         }
-        Ok(serde_json::json!({ "b": dist, "lambda": meta.lambda, "alpha": meta.alpha }))
+        Ok(
+            serde_json::json!({ "b": dist, "separation": separation, "lambda": meta.lambda,
+            "alpha": meta.alpha }),
+        )
     }
 }
 

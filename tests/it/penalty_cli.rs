@@ -41,6 +41,14 @@ fn penalty_of_a_collected_dataset_is_cached_and_readable() {
     let n = report["b"]["count"].as_u64().unwrap();
     assert_eq!(report["penalty"]["count"].as_u64(), Some(n));
     assert!(report["b"]["mean"].as_f64().unwrap() > 0.0);
+    // b at random actions of the data's range, beside b at the data's.
+    let sep = &report["separation"];
+    assert_eq!(&first["result"]["separation"], sep);
+    assert!(sep["mean_ratio"].as_f64().unwrap() > 0.0, "{sep}");
+    assert!(
+        (0.0..=1.0).contains(&sep["fraction_above"].as_f64().unwrap()),
+        "{sep}"
+    );
 
     // pyarrow reads b: one finite value per transition, in dataset order.
     let check = std::process::Command::new(python())
