@@ -477,6 +477,9 @@ impl<'a> Run<'a> {
             next_b: 0.0,
             actor_b: 0.0,
             bc_weight: 0.0,
+            update_actor: true,
+            target_noise: 0.0,
+            target_noise_clip: 0.0,
         };
         // The buffer keeps every step; sized up front for up to 2^20 of them.
         let rows = config.steps.min(1 << 20) as usize;

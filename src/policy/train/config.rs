@@ -78,6 +78,17 @@ pub struct TrainConfig {
     /// scaled by its batch's mean magnitude and ã − a in `[-1, 1]` units,
     /// so 0.4 is TD3+BC's α = 2.5. Default 0 (the paper's actor).
     pub bc_weight: f64,
+    /// Critic updates per actor (and temperature) update: TD3's policy
+    /// delay (2 there). Default 1 (SAC's, the paper's).
+    pub actor_every: u64,
+    /// The std of the Gaussian noise added to the target's action a′ (in
+    /// `[-1, 1]` units, clipped at ±`target_noise_clip`, the sum clipped to
+    /// `[-1, 1]`): TD3's target policy smoothing (0.2 there), which keeps
+    /// the critic from fitting sharp peaks of a near-deterministic actor.
+    /// Default 0 (none: SAC's target, the paper's).
+    pub target_noise: f64,
+    /// The clip of `target_noise`. Default 0.5 (TD3's).
+    pub target_noise_clip: f64,
     /// `lvrep_sac`: the critics see the latent z̄(s,a) (the prior's mean,
     /// or its class probabilities) beside φ, as public LV-Rep code feeds
     /// z to a learned layer in its critic; b stays φᵀΣ⁻¹φ. Not the paper's
@@ -144,6 +155,9 @@ impl Default for TrainConfig {
             target_entropy: None,
             penalty_weight: 1.0,
             bc_weight: 0.0,
+            actor_every: 1,
+            target_noise: 0.0,
+            target_noise_clip: 0.5,
             critic_latent: false,
             learn_features: false,
             rollout_horizon: 5,
@@ -166,8 +180,23 @@ impl TrainConfig {
     /// Checks every field; the error names the one that is wrong.
     pub fn validate(&self) -> Result<()> {
         let bad = |msg: String| Err(Error::Config(msg));
-        if self.steps == 0 || self.batch_size == 0 || self.log_every == 0 {
-            return bad("`steps`, `batch_size` and `log_every` must be at least 1".into());
+        if self.steps == 0 || self.batch_size == 0 || self.log_every == 0 || self.actor_every == 0 {
+            return bad(
+                "`steps`, `batch_size`, `log_every` and `actor_every` must be at least 1".into(),
+            );
+        }
+        for (name, v) in [
+            ("target_noise", self.target_noise),
+            ("target_noise_clip", self.target_noise_clip),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("`{name}` must be ≥ 0 (got {v})"));
+            }
+        }
+        if self.algo == Algo::Bc && (self.actor_every != 1 || self.target_noise > 0.0) {
+            return bad(
+                "`actor_every` and `target_noise` shape `sac`'s and `lvrep_sac`'s updates; `bc` has no critic".into(),
+            );
         }
         if self.actor_hidden.contains(&0) || self.critic_hidden.contains(&0) {
             return bad("hidden widths must be at least 1".into());
@@ -276,6 +305,51 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("pick one"), "{e}");
+    }
+
+    /// `actor_every` ≥ 1, the target noise and its clip ≥ 0, and neither
+    /// with `bc`; each error names its field.
+    #[test]
+    fn td3_fields_are_checked() {
+        let ok = TrainConfig {
+            actor_every: 2,
+            target_noise: 0.2,
+            ..Default::default()
+        };
+        assert!(ok.validate().is_ok());
+        for (bad, name) in [
+            (
+                TrainConfig {
+                    actor_every: 0,
+                    ..ok.clone()
+                },
+                "actor_every",
+            ),
+            (
+                TrainConfig {
+                    target_noise: -0.1,
+                    ..ok.clone()
+                },
+                "target_noise",
+            ),
+            (
+                TrainConfig {
+                    target_noise_clip: f64::NAN,
+                    ..ok.clone()
+                },
+                "target_noise_clip",
+            ),
+            (
+                TrainConfig {
+                    algo: Algo::Bc,
+                    ..ok.clone()
+                },
+                "`bc` has no critic",
+            ),
+        ] {
+            let e = bad.validate().unwrap_err().to_string();
+            assert!(e.contains(name), "{e}");
+        }
     }
 
     /// `bc_weight` is a weight (≥ 0) of the SAC actors' behaviour term:

@@ -757,6 +757,9 @@ impl Trainer<'_> {
             next_b: -beta,
             actor_b: beta,
             bc_weight: c.bc_weight,
+            update_actor: true,
+            target_noise: c.target_noise,
+            target_noise_clip: c.target_noise_clip,
         }
     }
 
@@ -811,7 +814,7 @@ impl Trainer<'_> {
                 return Err(Error::Interrupted);
             }
             let [critic, actor, alpha, q, ..] =
-                self.sac_update(&mut learner, &input, &hp, c.batch_size)?;
+                self.sac_update(&mut learner, &input, &hp.at(s, c), c.batch_size)?;
             window.add([critic, actor, alpha, q, 0.0, 0.0, f64::NAN]);
             self.after_step(s, &mut window, true, &mut curve, &mut best, task, started)?;
         }
@@ -887,7 +890,7 @@ impl Trainer<'_> {
                 }
             }
             let [critic, actor, alpha, q, b_data, b_pi] =
-                self.sac_update(&mut learner, &f, &hp, real_rows)?;
+                self.sac_update(&mut learner, &f, &hp.at(s, c), real_rows)?;
             window.add([critic, actor, alpha, q, b_data, b_pi, latent_elbo]);
             self.after_step(s, &mut window, true, &mut curve, &mut best, task, started)?;
         }

@@ -73,6 +73,30 @@ pub struct Hyper {
     /// by the batch's mean |min Q| (no gradient), plus `bc_weight`·mean
     /// (ã − a)² in `[-1, 1]` units, a the batch's action.
     pub bc_weight: f64,
+    /// Whether this update also steps the actor and the temperature
+    /// (`train`'s `actor_every` skips some).
+    pub update_actor: bool,
+    /// TD3's target policy smoothing: the std and the clip of the noise
+    /// added to a′ in `[-1, 1]` units (std 0: none).
+    pub target_noise: f64,
+    pub target_noise_clip: f64,
+}
+
+impl Hyper {
+    /// These numbers at step `s` (from 1) of `train`: the actor is updated
+    /// at steps 1, 1 + `actor_every`, ….
+    pub fn at(&self, s: u64, c: &super::TrainConfig) -> Hyper {
+        Hyper {
+            update_actor: (s - 1).is_multiple_of(c.actor_every),
+            ..*self
+        }
+    }
+}
+
+/// TD3's target policy smoothing of actions `a` in `[-1, 1]` units with
+/// standard normals `eps`: clip(a + clip(std·ε, ±clip), ±1).
+pub(crate) fn smoothed(a: Tensor<2>, eps: Tensor<2>, std: f64, clip: f64) -> Tensor<2> {
+    (a + (eps * std).clamp(-clip, clip)).clamp(-1.0, 1.0)
 }
 
 /// The means of one update: critic loss (per critic), actor loss, α after
@@ -89,6 +113,9 @@ pub struct Sac {
     pub actor_opt: ModuleOptimizer,
     pub critic_opt: ModuleOptimizer,
     pub alpha_opt: ModuleOptimizer,
+    /// The last update's [`Losses`]; an update that skips the actor reports
+    /// the actor's numbers from the last one that did not.
+    last: Losses,
 }
 
 impl Sac {
@@ -100,6 +127,7 @@ impl Sac {
             actor_opt: FusedAdam::default().init(),
             critic_opt: FusedAdam::default().init(),
             alpha_opt: FusedAdam::default().init(),
+            last: [f64::NAN; 6],
         }
     }
 
@@ -124,7 +152,11 @@ impl Sac {
         // Targets (no gradient).
         let e = matrix(normals(noise, rows * ad), rows, ad, device);
         let next = actor.sample(frame.norm(b.next_obs.clone()), e);
-        let (next_a, next_logp) = (next.action.detach(), next.log_prob.detach());
+        let (mut next_a, next_logp) = (next.action.detach(), next.log_prob.detach());
+        if hp.target_noise > 0.0 {
+            let eps = matrix(normals(noise, rows * ad), rows, ad, device);
+            next_a = smoothed(next_a, eps, hp.target_noise, hp.target_noise_clip);
+        }
         let (x_n, r_n) = input.encode(b.next_obs, frame.raw(next_a), noise);
         let (x_n, r_n) = (x_n.detach(), r_n.detach());
         let mut v = self.target.min(x_n.clone(), r_n) - alpha.clone() * next_logp;
@@ -150,6 +182,20 @@ impl Sac {
         self.critics = self
             .critic_opt
             .step(hp.critic_lr, self.critics.clone(), grads);
+
+        if !hp.update_actor {
+            self.target = self.target.clone().soft_update(&self.critics, hp.tau);
+            let [_, actor_l, alpha_v, _, _, b_pi] = self.last;
+            self.last = [
+                critic_l,
+                actor_l,
+                alpha_v,
+                q_mean,
+                scalar(b_data.mean())?,
+                b_pi,
+            ];
+            return Ok(self.last);
+        }
 
         // Actor.
         let e = matrix(normals(noise, rows * ad), rows, ad, device);
@@ -184,13 +230,14 @@ impl Sac {
 
         self.target = self.target.clone().soft_update(&self.critics, hp.tau);
         let alpha_v = scalar(self.log_alpha.value.val().exp().detach())?;
-        Ok([
+        self.last = [
             critic_l,
             actor_l,
             alpha_v,
             q_mean,
             scalar(b_data.mean())?,
             scalar(b_pi.detach().mean())?,
-        ])
+        ];
+        Ok(self.last)
     }
 }

@@ -561,3 +561,68 @@ fn the_behaviour_term_pulls_the_policy_to_the_data() {
     println!("mean squared distance to the logged actions: {without:.4} without, {with:.4} with");
     assert!(with < 0.5 * without, "{with} vs {without}");
 }
+
+/// TD3's target smoothing against a direct computation.
+#[test]
+fn target_smoothing_clips_the_noise_then_the_action() {
+    let device = cpu();
+    let a = [0.9f32, -0.2, 0.0, -0.95];
+    let eps = [1.0f32, -3.0, 0.1, -0.4];
+    let (std, clip) = (0.2, 0.5);
+    let got = read(super::sac::smoothed(
+        matrix(a.to_vec(), 2, 2, &device),
+        matrix(eps.to_vec(), 2, 2, &device),
+        std,
+        clip,
+    ))
+    .unwrap();
+    let want: Vec<f32> = a
+        .iter()
+        .zip(eps)
+        .map(|(&a, e)| (a + (0.2 * e).clamp(-0.5, 0.5)).clamp(-1.0, 1.0))
+        .collect();
+    assert_eq!(got.len(), 4);
+    for (g, w) in got.iter().zip(&want) {
+        assert!((g - w).abs() < 1e-6, "{got:?} against {want:?}");
+    }
+    // Both clips act: 0.9 + 0.2 → 1, −3·0.2 → −0.5, −0.95 − 0.08 → −1.
+    for (w, x) in want.iter().zip([1.0, -0.7, 0.02, -1.0]) {
+        assert!((w - x).abs() < 1e-6, "{want:?}");
+    }
+}
+
+/// With `actor_every` past the last step only step 1 updates the actor:
+/// its bits after 12 steps are those after 1. The target smoothing enters
+/// the update (other bits), for both SAC algorithms.
+#[test]
+fn actor_every_delays_the_actor_and_target_noise_enters() {
+    let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
+    let meta = no_env_meta(&data);
+    let inputs = Inputs {
+        data: &data,
+        meta: &meta,
+        lvrep: Some((&model, &penalty)),
+    };
+    for algo in [Algo::Sac, Algo::LvrepSac] {
+        let run = |steps, actor_every, target_noise| {
+            let config = TrainConfig {
+                steps,
+                log_every: 1,
+                actor_every,
+                target_noise,
+                ..tiny_config(algo, Pessimism::PenalisedBootstrap, 3)
+            };
+            let out = train(&inputs, &config, &NoProgress).unwrap();
+            assert!(
+                out.curve
+                    .iter()
+                    .all(|r| r.actor_loss.is_some_and(f64::is_finite))
+            );
+            bits(&out.last)
+        };
+        let once = run(1, 1, 0.0);
+        assert_eq!(run(12, 13, 0.0), once, "{algo:?}");
+        assert_ne!(run(12, 1, 0.0), once, "{algo:?}");
+        assert_ne!(run(12, 1, 0.2), run(12, 1, 0.0), "{algo:?}");
+    }
+}
