@@ -10,9 +10,10 @@
 //! lambda = 1.0
 //! ```
 //! Outputs: `penalty.safetensors` (the Cholesky factor of Σ + λI and the
-//! random-feature parameters), `penalty.json` (their scalars and the
-//! distribution of b over the dataset), `penalty.parquet` (episode, step, b
-//! at every transition), `b_histogram.svg`, and a copy of the model's
+//! random-feature parameters), `penalty.json` (their scalars, the
+//! distribution of b over the dataset and its [`Separation`]),
+//! `penalty.parquet` (episode, step, b at every transition),
+//! `b_histogram.svg`, and a copy of the model's
 //! `model.json` + `model.safetensors`, so the directory alone answers
 //! [`query`] for any other dataset. The key holds the resolved
 //! penalty config; the inputs enter by content (files) or by upstream key.
