@@ -183,60 +183,55 @@ impl Sac {
             .critic_opt
             .step(hp.critic_lr, self.critics.clone(), grads);
 
-        if !hp.update_actor {
-            self.target = self.target.clone().soft_update(&self.critics, hp.tau);
-            let [_, actor_l, alpha_v, _, _, b_pi] = self.last;
-            self.last = [
-                critic_l,
+        // Actor and temperature, unless this update skips them.
+        let (actor_l, alpha_v, b_pi) = if hp.update_actor {
+            let e = matrix(normals(noise, rows * ad), rows, ad, device);
+            let draw = actor.sample(frame.norm(b.obs.clone()), e);
+            let (x_pi, r_pi) = input.encode(b.obs, frame.raw(draw.action.clone()), noise);
+            let frozen = self.critics.frozen();
+            let b_pi = input.penalty(x_pi.clone());
+            let q_pi = frozen.min(x_pi, r_pi);
+            let mut actor_loss = alpha * draw.log_prob.clone() - q_pi.clone();
+            if hp.actor_b != 0.0 {
+                actor_loss = actor_loss + b_pi.clone() * hp.actor_b;
+            }
+            let mut actor_loss = actor_loss.mean();
+            if hp.bc_weight > 0.0 {
+                let scale = 1.0 / scalar(q_pi.detach().abs().mean())?.max(1e-6);
+                let bc = (draw.action.clone() - frame.unit(logged)).square().mean();
+                actor_loss = actor_loss * scale + bc * hp.bc_weight;
+            }
+            let grads = GradientsParams::from_grads(actor_loss.backward(), &*actor);
+            let actor_l = scalar(actor_loss.detach())?;
+            *actor = self.actor_opt.step(hp.actor_lr, actor.clone(), grads);
+
+            let logp = draw.log_prob.detach();
+            let alpha_loss = (self.log_alpha.value.val().reshape([1, 1])
+                * (logp + hp.target_entropy))
+                .mean()
+                .neg();
+            let grads = GradientsParams::from_grads(alpha_loss.backward(), &self.log_alpha);
+            self.log_alpha = self
+                .alpha_opt
+                .step(hp.alpha_lr, self.log_alpha.clone(), grads);
+            (
                 actor_l,
-                alpha_v,
-                q_mean,
-                scalar(b_data.mean())?,
-                b_pi,
-            ];
-            return Ok(self.last);
-        }
-
-        // Actor.
-        let e = matrix(normals(noise, rows * ad), rows, ad, device);
-        let draw = actor.sample(frame.norm(b.obs.clone()), e);
-        let (x_pi, r_pi) = input.encode(b.obs, frame.raw(draw.action.clone()), noise);
-        let frozen = self.critics.frozen();
-        let b_pi = input.penalty(x_pi.clone());
-        let q_pi = frozen.min(x_pi, r_pi);
-        let mut actor_loss = alpha * draw.log_prob.clone() - q_pi.clone();
-        if hp.actor_b != 0.0 {
-            actor_loss = actor_loss + b_pi.clone() * hp.actor_b;
-        }
-        let mut actor_loss = actor_loss.mean();
-        if hp.bc_weight > 0.0 {
-            let scale = 1.0 / scalar(q_pi.detach().abs().mean())?.max(1e-6);
-            let bc = (draw.action.clone() - frame.unit(logged)).square().mean();
-            actor_loss = actor_loss * scale + bc * hp.bc_weight;
-        }
-        let grads = GradientsParams::from_grads(actor_loss.backward(), &*actor);
-        let actor_l = scalar(actor_loss.detach())?;
-        *actor = self.actor_opt.step(hp.actor_lr, actor.clone(), grads);
-
-        // Temperature.
-        let logp = draw.log_prob.detach();
-        let alpha_loss = (self.log_alpha.value.val().reshape([1, 1]) * (logp + hp.target_entropy))
-            .mean()
-            .neg();
-        let grads = GradientsParams::from_grads(alpha_loss.backward(), &self.log_alpha);
-        self.log_alpha = self
-            .alpha_opt
-            .step(hp.alpha_lr, self.log_alpha.clone(), grads);
+                scalar(self.log_alpha.value.val().exp().detach())?,
+                scalar(b_pi.detach().mean())?,
+            )
+        } else {
+            let [_, actor_l, alpha_v, _, _, b_pi] = self.last;
+            (actor_l, alpha_v, b_pi)
+        };
 
         self.target = self.target.clone().soft_update(&self.critics, hp.tau);
-        let alpha_v = scalar(self.log_alpha.value.val().exp().detach())?;
         self.last = [
             critic_l,
             actor_l,
             alpha_v,
             q_mean,
             scalar(b_data.mean())?,
-            scalar(b_pi.detach().mean())?,
+            b_pi,
         ];
         Ok(self.last)
     }
