@@ -7,7 +7,8 @@
 //!
 //! Monte Carlo features draw their noise from the seed `config.seed + 1`
 //! (ω and the phases use `config.seed`) on the stream of each row's index,
-//! so φ of a row does not depend on the batch size or the thread count.
+//! so φ of a row does not depend on the batch size or the thread count;
+//! [`separation`]'s random actions come from `config.seed + 2`.
 
 use faer::Mat;
 
@@ -219,7 +220,8 @@ pub fn action_range(act: &[f32], act_dim: usize) -> (Vec<f32>, Vec<f32>) {
 }
 
 /// [`Separation`] of `penalty` over the rows `obs`/`act`, whose b is `b`,
-/// with the random actions drawn from `seed` uniformly in `[lo, hi]`.
+/// with the random actions drawn uniformly in `[lo, hi]` from the seed
+/// `seed + 2` (`seed`: the penalty config's).
 pub fn separation(
     model: &LatentModel,
     penalty: &Penalty,
@@ -228,7 +230,7 @@ pub fn separation(
     seed: u64,
     progress: &dyn Progress,
 ) -> Result<Separation> {
-    let random = uniform_actions(act.len(), (lo, hi), seed);
+    let random = uniform_actions(act.len(), (lo, hi), seed.wrapping_add(2));
     let b_random = query(model, penalty, obs, &random, progress)?;
     let above = b_random.iter().zip(b).filter(|(r, d)| r > d).count();
     Ok(Separation {
@@ -282,7 +284,7 @@ mod tests {
         )
         .unwrap();
         // The direct computation, on the same random actions.
-        let random = uniform_actions(data.action.len(), (&unit.0, &unit.1), 9);
+        let random = uniform_actions(data.action.len(), (&unit.0, &unit.1), 11);
         assert!(random.iter().all(|x| (-1.0..=1.0).contains(x)));
         assert!(random.iter().filter(|x| x.abs() > 0.2).count() > random.len() / 2);
         let b_random = query(&model, &penalty, &data.obs, &random, &NoProgress).unwrap();

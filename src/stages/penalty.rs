@@ -101,8 +101,8 @@ impl Distribution {
 pub struct PenaltyReport<'a> {
     pub penalty: &'a PenaltyMeta,
     pub b: &'a Distribution,
-    /// b at uniform random actions in the data's action range (drawn from
-    /// the penalty's `seed` + 2), at the data's states, against b there.
+    /// b at uniform random actions in the data's action range, at the
+    /// data's states, against b there.
     pub separation: &'a Separation,
     pub config: &'a PenaltyConfig,
 }
@@ -194,7 +194,7 @@ impl Stage for PenaltyStage {
             &penalty,
             (&data.obs, &data.action, &b),
             (&lo, &hi),
-            self.config.penalty.seed.wrapping_add(2),
+            self.config.penalty.seed,
             ctx.progress,
         )?;
         let report = PenaltyReport {
