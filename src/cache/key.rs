@@ -1,6 +1,7 @@
 //! Cache keys: what determines a stage's output, encoded canonically and
-//! hashed with BLAKE3. Only content goes in (stage kind, lvrep version,
-//! resolved config, sha256 of each external input, upstream keys); paths and
+//! hashed with BLAKE3. Only content goes in (stage kind, lvrep version, the
+//! stage's output revision, resolved config, sha256 of each external input,
+//! upstream keys); paths and
 //! modification times never do, so a copied or moved project keeps its cache.
 //! The same components, kept from the last run, let [`explain`] say in words
 //! why a key changed. Content hashing of inputs lives here too, with a memo
@@ -22,7 +23,7 @@ use crate::progress::Progress;
 
 /// Bumped when the encoding below changes, so old entries are not mistaken
 /// for new ones even within one lvrep version.
-const KEY_SCHEMA: u64 = 1;
+const KEY_SCHEMA: u64 = 2;
 
 /// One external input as the stage listed it.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -48,6 +49,10 @@ pub struct UpstreamKey {
 pub struct KeyParts {
     pub kind: String,
     pub version: String,
+    /// The stage's output revision (see `Stage::revision`); 0 in the parts an
+    /// older build remembered, which had none.
+    #[serde(default)]
+    pub revision: u32,
     pub config: Value,
     pub inputs: Vec<InputHash>,
     pub upstream: Vec<UpstreamKey>,
@@ -61,6 +66,7 @@ impl KeyParts {
             "schema": KEY_SCHEMA,
             "kind": self.kind,
             "version": self.version,
+            "revision": self.revision,
             "config": self.config,
             "inputs": self.inputs.iter().map(|i| i.sha256.as_str()).collect::<Vec<_>>(),
             "upstream": self.upstream.iter().map(|u| u.key.as_str()).collect::<Vec<_>>(),
@@ -125,6 +131,11 @@ pub fn explain(prev: &KeyParts, cur: &KeyParts) -> Vec<String> {
     }
     if prev.kind != cur.kind {
         why.push(format!("stage kind changed: {} → {}", prev.kind, cur.kind));
+    } else if prev.revision != cur.revision {
+        why.push(format!(
+            "the {} stage's output changed in this build (revision {} → {})",
+            cur.kind, prev.revision, cur.revision
+        ));
     }
     diff_config("", &prev.config, &cur.config, &mut why);
     explain_inputs(&prev.inputs, &cur.inputs, &mut why);
@@ -468,6 +479,7 @@ mod tests {
         KeyParts {
             kind: "ingest".into(),
             version: "0.1.0".into(),
+            revision: 1,
             config: json!({"max_gap_ms": 50, "align": {"mode": "latest", "tol": 0.5}}),
             inputs: vec![InputHash {
                 path: "a.mcap".into(),
@@ -501,6 +513,9 @@ mod tests {
         changes.push(p);
         let mut p = base.clone();
         p.version = "0.2.0".into();
+        changes.push(p);
+        let mut p = base.clone();
+        p.revision = 2;
         changes.push(p);
         let mut p = base.clone();
         p.config["align"]["tol"] = json!(0.25);
@@ -548,6 +563,26 @@ mod tests {
             ]
         );
         assert!(explain(&prev, &prev).is_empty());
+    }
+
+    #[test]
+    fn explain_names_a_new_output_revision_and_reads_parts_without_one() {
+        let prev = parts();
+        let mut cur = prev.clone();
+        cur.revision = 2;
+        assert_eq!(
+            explain(&prev, &cur),
+            ["the ingest stage's output changed in this build (revision 1 → 2)"]
+        );
+        // Parts that a build before revisions remembered read as revision 0.
+        let mut old = serde_json::to_value(&prev).expect("to JSON");
+        old.as_object_mut().map(|m| m.remove("revision"));
+        let old: KeyParts = serde_json::from_value(old).expect("parts without a revision");
+        assert_eq!(old.revision, 0);
+        assert_eq!(
+            explain(&old, &prev),
+            ["the ingest stage's output changed in this build (revision 0 → 1)"]
+        );
     }
 
     #[test]

@@ -410,6 +410,7 @@ mod tests {
         KeyParts {
             kind: "ingest".into(),
             version: crate::VERSION.into(),
+            revision: 1,
             config: json!({"x": 1}),
             inputs: vec![],
             upstream: vec![],

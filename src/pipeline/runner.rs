@@ -288,6 +288,7 @@ pub fn run_stage(
     let parts = KeyParts {
         kind: job.stage.kind().to_string(),
         version: crate::VERSION.to_string(),
+        revision: job.stage.revision(),
         config: job.stage.key_config(),
         inputs,
         upstream: up_keys,
@@ -440,6 +441,9 @@ mod tests {
         fn kind(&self) -> &'static str {
             "node"
         }
+        fn revision(&self) -> u32 {
+            1
+        }
         fn key_config(&self) -> Value {
             json!({})
         }
@@ -554,6 +558,7 @@ mod tests {
         let parts = KeyParts {
             kind: "node".into(),
             version: "0.1.0".into(),
+            revision: 1,
             config: json!({"a": 1}),
             inputs: vec![],
             upstream: vec![],

@@ -28,6 +28,9 @@ impl Stage for Concat {
     fn kind(&self) -> &'static str {
         "concat"
     }
+    fn revision(&self) -> u32 {
+        1
+    }
     fn key_config(&self) -> Value {
         json!({"sep": self.sep, "fail": self.fail})
     }
@@ -65,6 +68,9 @@ struct Upper {
 impl Stage for Upper {
     fn kind(&self) -> &'static str {
         "upper"
+    }
+    fn revision(&self) -> u32 {
+        1
     }
     fn key_config(&self) -> Value {
         json!({})
@@ -387,7 +393,8 @@ fn keys_follow_config_inputs_upstream_and_version() {
     assert_ne!(cat0, cat2);
     assert_ne!(shout0, shout2);
 
-    // The key is exactly the hash of these components, version included.
+    // The key is exactly the hash of these components, version and the
+    // stage's output revision included.
     let sha = |s: &str| {
         use sha2::Digest as _;
         sha2::Sha256::digest(s.as_bytes())
@@ -398,6 +405,7 @@ fn keys_follow_config_inputs_upstream_and_version() {
     let mut parts = KeyParts {
         kind: "concat".into(),
         version: lvrep::VERSION.into(),
+        revision: 1,
         config: json!({"sep": "", "fail": false}),
         inputs: vec![
             lvrep::cache::InputHash {
@@ -412,6 +420,9 @@ fn keys_follow_config_inputs_upstream_and_version() {
         upstream: vec![],
     };
     assert_eq!(parts.key(), cat2);
+    parts.revision = 2;
+    assert_ne!(parts.key(), cat2);
+    parts.revision = 1;
     parts.version = "999.0.0".into();
     assert_ne!(parts.key(), cat2);
 }
