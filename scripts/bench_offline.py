@@ -356,7 +356,7 @@ def table(a):
     md += [f"- `{st}`" for st in settings]
     md += ["", "| dataset | behaviour | " + " | ".join(algos) + " |",
            "|---|---|" + "---|" * len(algos)]
-    per_algo = {al: [] for al in algos}
+    per_algo = {al: {} for al in algos}  # dataset → mean score
     ratios = []  # each LV-Rep's mean wall time over the fastest d3rlpy peer's, per dataset
     for ds in sorted(rows):
         cells, wall = [], {}
@@ -367,7 +367,7 @@ def table(a):
                 continue
             s = [r["final"]["score"] for r in runs]
             w = wall[al] = np.mean([r["wall_seconds"] for r in runs])
-            per_algo[al].append(np.mean(s))
+            per_algo[al][ds] = np.mean(s)
             cells.append(f"{np.mean(s):.1f} ± {np.std(s):.1f} [{len(s)}], {w:.0f} s")
         manifest = ROOT / "datasets" / f"{ds}.manifest.json"
         behaviour = (f"{json.loads(manifest.read_text())['normalized_score']:.1f}"
@@ -378,9 +378,15 @@ def table(a):
         if lv_rep and peers_wall:
             ratios.append(f"{ds}: " + ", ".join(
                 f"{al} {wall[al] / min(peers_wall):.1f}×" for al in lv_rep))
-    n = len(rows)
+    # The average over every dataset where an algorithm has runs on all of
+    # them, and, when some lack datasets, over the datasets all of them have.
     md.append("| average | | " + " | ".join(
-        f"{np.mean(per_algo[al]):.1f}" if len(per_algo[al]) == n else "–" for al in algos) + " |")
+        f"{np.mean(list(per_algo[al].values())):.1f}" if len(per_algo[al]) == len(rows) else "–"
+        for al in algos) + " |")
+    common = [ds for ds in sorted(rows) if all(ds in per_algo[al] for al in algos)]
+    if common and len(common) < len(rows):
+        md.append(f"| average of {', '.join(common)} | | " + " | ".join(
+            f"{np.mean([per_algo[al][ds] for ds in common]):.1f}" for al in algos) + " |")
     if ratios:
         md += ["", "Wall time of LV-Rep over the fastest d3rlpy peer's (above 1: LV-Rep is slower): "
                + "; ".join(ratios) + "."]
