@@ -176,9 +176,21 @@ pub fn query(
     act: &[f32],
     progress: &dyn Progress,
 ) -> Result<Vec<f64>> {
+    query_as("b(s,a)", model, penalty, obs, act, progress)
+}
+
+/// [`query`] under its progress label.
+fn query_as(
+    label: &str,
+    model: &LatentModel,
+    penalty: &Penalty,
+    obs: &[f32],
+    act: &[f32],
+    progress: &dyn Progress,
+) -> Result<Vec<f64>> {
     let n = obs.len() / model.obs_dim().max(1);
     let mut b = Vec::with_capacity(n);
-    let task = progress.task("b(s,a)", Some(n as u64));
+    let task = progress.task(label, Some(n as u64));
     for_batches(
         model,
         penalty.rff.as_ref(),
@@ -231,7 +243,14 @@ pub fn separation(
     progress: &dyn Progress,
 ) -> Result<Separation> {
     let random = uniform_actions(act.len(), (lo, hi), seed.wrapping_add(2));
-    let b_random = query(model, penalty, obs, &random, progress)?;
+    let b_random = query_as(
+        "b(s,a) at random actions",
+        model,
+        penalty,
+        obs,
+        &random,
+        progress,
+    )?;
     let above = b_random.iter().zip(b).filter(|(r, d)| r > d).count();
     Ok(Separation {
         mean_ratio: b_random.iter().sum::<f64>() / b.iter().sum::<f64>(),
