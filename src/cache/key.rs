@@ -1,8 +1,8 @@
 //! Cache keys: what determines a stage's output, encoded canonically and
 //! hashed with BLAKE3. Only content goes in (stage kind, lvrep version, the
 //! stage's output revision, resolved config, sha256 of each external input,
-//! upstream keys); paths and
-//! modification times never do, so a copied or moved project keeps its cache.
+//! upstream keys); paths and modification times never do, so a copied or
+//! moved project keeps its cache.
 //! The same components, kept from the last run, let [`explain`] say in words
 //! why a key changed. Content hashing of inputs lives here too, with a memo
 //! (by path, size and mtime) that only saves re-reading unchanged files.
