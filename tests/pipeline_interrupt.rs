@@ -21,9 +21,6 @@ impl Stage for Step {
     fn kind(&self) -> &'static str {
         "step"
     }
-    fn revision(&self) -> u32 {
-        1
-    }
     fn key_config(&self) -> Value {
         json!({"interrupt": self.interrupt})
     }

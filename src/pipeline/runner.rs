@@ -441,9 +441,6 @@ mod tests {
         fn kind(&self) -> &'static str {
             "node"
         }
-        fn revision(&self) -> u32 {
-            1
-        }
         fn key_config(&self) -> Value {
             json!({})
         }

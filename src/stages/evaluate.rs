@@ -125,9 +125,6 @@ impl Stage for EvaluateStage {
     fn kind(&self) -> &'static str {
         "evaluate"
     }
-    fn revision(&self) -> u32 {
-        1
-    }
 
     fn key_config(&self) -> serde_json::Value {
         let policy = match (&self.policy, self.policy.source()) {

@@ -112,9 +112,6 @@ impl Stage for FitStage {
     fn kind(&self) -> &'static str {
         "fit"
     }
-    fn revision(&self) -> u32 {
-        1
-    }
 
     fn key_config(&self) -> serde_json::Value {
         serde_json::json!({

@@ -70,9 +70,6 @@ impl Stage for IngestStage {
     fn kind(&self) -> &'static str {
         "ingest"
     }
-    fn revision(&self) -> u32 {
-        1
-    }
 
     fn key_config(&self) -> serde_json::Value {
         // Input and mapping paths are left out: their content is hashed.

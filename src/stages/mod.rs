@@ -81,11 +81,14 @@ impl Context<'_> {
 pub trait Stage: Send + Sync {
     /// The stage kind (`ingest`, `fit`, ...), part of the cache key.
     fn kind(&self) -> &'static str;
-    /// The revision of what the stage writes, part of the cache key. Bumped in
-    /// the change that alters the stage's output for the same config and
-    /// inputs (a fix, a new field in its files), so that entries an earlier
-    /// build cached are computed again rather than served in their old form.
-    fn revision(&self) -> u32;
+    /// The revision of what the stage writes, part of the cache key: 1 until
+    /// a change alters the stage's output for the same config and inputs (a
+    /// fix, a new field in its files). That change overrides this with the
+    /// next number, so that entries an earlier build cached are computed
+    /// again rather than served in their old form.
+    fn revision(&self) -> u32 {
+        1
+    }
     /// The resolved config values the stage reads, defaults filled in, as
     /// JSON. Paths of external inputs are left out (their content is hashed
     /// instead), so a moved project keeps its cache.

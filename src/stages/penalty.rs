@@ -137,9 +137,6 @@ impl Stage for PenaltyStage {
     fn kind(&self) -> &'static str {
         "penalty"
     }
-    fn revision(&self) -> u32 {
-        1
-    }
 
     fn key_config(&self) -> serde_json::Value {
         serde_json::json!({

@@ -140,9 +140,6 @@ impl Stage for TrainStage {
     fn kind(&self) -> &'static str {
         "train"
     }
-    fn revision(&self) -> u32 {
-        1
-    }
 
     fn key_config(&self) -> serde_json::Value {
         serde_json::json!({

@@ -28,9 +28,6 @@ impl Stage for Concat {
     fn kind(&self) -> &'static str {
         "concat"
     }
-    fn revision(&self) -> u32 {
-        1
-    }
     fn key_config(&self) -> Value {
         json!({"sep": self.sep, "fail": self.fail})
     }
@@ -68,9 +65,6 @@ struct Upper {
 impl Stage for Upper {
     fn kind(&self) -> &'static str {
         "upper"
-    }
-    fn revision(&self) -> u32 {
-        1
     }
     fn key_config(&self) -> Value {
         json!({})
