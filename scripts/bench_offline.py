@@ -9,6 +9,11 @@ gymnasium 1.4.0 (lvrep's environments are bit-identical to it).
         --seeds 0,1,2 --steps 100000
     .venv-offline/bin/python scripts/bench_offline.py --table   # only rewrite the report
 
+A dataset named NAME-large is the suite's large version of NAME
+(datasets/large/NAME.parquet, ≥ 200k transitions, made on demand by
+`scripts/datasets.py --size large --only NAME`); its runs stay in the table
+on a machine without that file.
+
 Every run (algorithm, dataset, seed) is cached as
 reports/benchmarks/runs/<algo>/<dataset>/seed-<seed>.json (committed, so the
 table fills across sittings); a run whose file holds the same settings and
@@ -88,15 +93,27 @@ def content_sha256(path):
     return h.hexdigest()
 
 
+def dataset_file(name, ext="parquet"):
+    """A dataset's file: datasets/NAME.ext, or for NAME-large the suite's
+    large version, datasets/large/NAME.ext (made on demand by
+    `scripts/datasets.py --size large --only NAME`, not committed)."""
+    if name.endswith("-large"):
+        return ROOT / "datasets" / "large" / f"{name.removesuffix('-large')}.{ext}"
+    return ROOT / "datasets" / f"{name}.{ext}"
+
+
 @functools.cache
 def dataset_sha256(name):
-    """The dataset's content hash: a run is only reused on the same data."""
-    return content_sha256(ROOT / "datasets" / f"{name}.parquet")
+    """The dataset's content hash: a run is only reused on the same data.
+    None where the file is absent (a large dataset not made on this
+    machine): its runs are then reported as recorded."""
+    path = dataset_file(name)
+    return content_sha256(path) if path.exists() else None
 
 
 def load(name):
     """The dataset as numpy arrays, and its environment."""
-    path = ROOT / "datasets" / f"{name}.parquet"
+    path = dataset_file(name)
     t = pq.read_table(path)
     meta = json.loads(pq.read_metadata(path).metadata[b"lvrep.dataset"])
     col = lambda c: np.stack(t.column(c).to_numpy(zero_copy_only=False)).astype(np.float32)
@@ -306,7 +323,7 @@ LV_REP_VARIANTS = [al for al, p in LVREP_PIPELINES.items() if 'kind = "fit"' in 
 
 def run_lvrep(algo, dataset, seed, a):
     exe = os.environ.get("LVREP", str(ROOT / "target/release/lvrep"))
-    parquet = ROOT / "datasets" / f"{dataset}.parquet"
+    parquet = dataset_file(dataset)
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / "bench.toml"
         p.write_text(LVREP_PIPELINES[algo].format(
@@ -338,7 +355,8 @@ def table(a):
     stale = 0
     for f in sorted((a.results / "runs").glob("*/*/seed-*.json")):
         r = json.loads(f.read_text())
-        if r.get("dataset_sha256") != dataset_sha256(r["dataset"]):
+        sha = dataset_sha256(r["dataset"])
+        if sha is not None and r.get("dataset_sha256") != sha:
             stale += 1
             continue
         rows.setdefault(r["dataset"], {}).setdefault(r["algo"], []).append(r)
@@ -369,7 +387,7 @@ def table(a):
             w = wall[al] = np.mean([r["wall_seconds"] for r in runs])
             per_algo[al][ds] = np.mean(s)
             cells.append(f"{np.mean(s):.1f} ± {np.std(s):.1f} [{len(s)}], {w:.0f} s")
-        manifest = ROOT / "datasets" / f"{ds}.manifest.json"
+        manifest = dataset_file(ds, "manifest.json")
         behaviour = (f"{json.loads(manifest.read_text())['normalized_score']:.1f}"
                      if manifest.exists() else "–")
         md.append(f"| {ds} | {behaviour} | " + " | ".join(cells) + " |")
@@ -442,6 +460,10 @@ def main():
                                 "episodes": a.episodes, "threads": a.threads}
                     f = a.results / "runs" / algo / ds / f"seed-{seed}.json"
                     sha = dataset_sha256(ds)
+                    if sha is None:
+                        sys.exit(f"no {dataset_file(ds)}" + (
+                            f": make it with `scripts/datasets.py --size large --only "
+                            f"{ds.removesuffix('-large')}`" if ds.endswith("-large") else ""))
                     if f.exists() and not a.rerun:
                         old = json.loads(f.read_text())
                         if old["settings"] == settings and old.get("dataset_sha256") == sha:
