@@ -61,7 +61,8 @@ pub struct ModelConfig {
     pub adam_eps: f64,
     /// Transitions per minibatch. Default 256 (the paper's batch size).
     pub batch_size: usize,
-    /// Most epochs to run (early stopping may end sooner). Default 50.
+    /// Most epochs to run (early stopping may end sooner; a fit whose best
+    /// epoch is its last warns that more may fit a better model). Default 50.
     pub epochs: usize,
     /// Minibatches per epoch; `None` (the default) means one pass over the
     /// training rows. Set it for huge datasets (validate more often than

@@ -420,6 +420,12 @@ fn fit_on_this_thread(
     }
     task.finish();
     let (_, best_epoch, best_net) = best.ok_or_else(|| Error::Data("no epoch ran".into()))?;
+    if !val_rows.is_empty() && best_epoch == config.epochs && config.epochs > 1 {
+        tracing::warn!(
+            "the validation ELBO was still rising at the last epoch ({}): a larger `epochs` may fit a better model",
+            config.epochs
+        );
+    }
     let model = LatentModel::new(
         config.clone(),
         data.obs_dim,

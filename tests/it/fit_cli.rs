@@ -69,10 +69,18 @@ fn fit_writes_a_loadable_model_and_is_cached() {
         "--out",
         "runs/model",
     ];
-    let first = json_line(&lvrep(dir).args(args).output().unwrap());
+    let out = lvrep(dir).args(args).output().unwrap();
+    let first = json_line(&out);
     assert_eq!(first["type"], "fit");
     assert_eq!(first["reused"], false);
     assert_eq!(first["result"]["epochs"], 2);
+    // A fit whose best epoch is its last says that more epochs may help.
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        stderr.contains("still rising at the last epoch (2)"),
+        first["result"]["best_epoch"] == 2,
+        "{stderr}"
+    );
     let model = LatentModel::load(&dir.join("runs/model")).unwrap();
     assert_eq!((model.obs_dim(), model.act_dim()), (2, 2));
     assert_eq!(model.config().hidden, vec![8]);
