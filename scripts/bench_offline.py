@@ -398,13 +398,17 @@ def table(a):
                 f"{al} {wall[al] / min(peers_wall):.1f}×" for al in lv_rep))
     # The average over every dataset where an algorithm has runs on all of
     # them, and, when some lack datasets, over the datasets all of them have.
+    # A large version repeats its small dataset: it is left out of both.
+    small = [ds for ds in sorted(rows) if not ds.endswith("-large")]
     md.append("| average | | " + " | ".join(
-        f"{np.mean(list(per_algo[al].values())):.1f}" if len(per_algo[al]) == len(rows) else "–"
-        for al in algos) + " |")
-    common = [ds for ds in sorted(rows) if all(ds in per_algo[al] for al in algos)]
-    if common and len(common) < len(rows):
+        f"{np.mean([per_algo[al][ds] for ds in small]):.1f}"
+        if all(ds in per_algo[al] for ds in small) else "–" for al in algos) + " |")
+    common = [ds for ds in small if all(ds in per_algo[al] for al in algos)]
+    if common and len(common) < len(small):
         md.append(f"| average of {', '.join(common)} | | " + " | ".join(
             f"{np.mean([per_algo[al][ds] for ds in common]):.1f}" for al in algos) + " |")
+    if len(small) < len(rows):
+        md += ["", "The averages leave out the large versions (`-large`), which repeat a dataset above at ten times its size."]
     if ratios:
         md += ["", "Wall time of LV-Rep over the fastest d3rlpy peer's (above 1: LV-Rep is slower): "
                + "; ".join(ratios) + "."]
