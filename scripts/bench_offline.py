@@ -93,13 +93,17 @@ def content_sha256(path):
     return h.hexdigest()
 
 
+def large_of(name):
+    """NAME for a dataset named NAME-large (the suite's large version of
+    NAME), else None."""
+    return name.removesuffix("-large") if name.endswith("-large") else None
+
+
 def dataset_file(name, ext="parquet"):
-    """A dataset's file: datasets/NAME.ext, or for NAME-large the suite's
-    large version, datasets/large/NAME.ext (made on demand by
-    `scripts/datasets.py --size large --only NAME`, not committed)."""
-    if name.endswith("-large"):
-        return ROOT / "datasets" / "large" / f"{name.removesuffix('-large')}.{ext}"
-    return ROOT / "datasets" / f"{name}.{ext}"
+    """A dataset's file: datasets/NAME.ext, or datasets/large/NAME.ext for
+    NAME-large (not committed)."""
+    base = large_of(name)
+    return ROOT / "datasets" / (f"{name}.{ext}" if base is None else f"large/{base}.{ext}")
 
 
 @functools.cache
@@ -399,7 +403,7 @@ def table(a):
     # The average over every dataset where an algorithm has runs on all of
     # them, and, when some lack datasets, over the datasets all of them have.
     # A large version repeats its small dataset: it is left out of both.
-    small = [ds for ds in sorted(rows) if not ds.endswith("-large")]
+    small = [ds for ds in sorted(rows) if large_of(ds) is None]
     md.append("| average | | " + " | ".join(
         f"{np.mean([per_algo[al][ds] for ds in small]):.1f}"
         if all(ds in per_algo[al] for ds in small) else "–" for al in algos) + " |")
@@ -465,9 +469,10 @@ def main():
                     f = a.results / "runs" / algo / ds / f"seed-{seed}.json"
                     sha = dataset_sha256(ds)
                     if sha is None:
+                        base = large_of(ds)
                         sys.exit(f"no {dataset_file(ds)}" + (
-                            f": make it with `scripts/datasets.py --size large --only "
-                            f"{ds.removesuffix('-large')}`" if ds.endswith("-large") else ""))
+                            "" if base is None
+                            else f": make it with `scripts/datasets.py --size large --only {base}`"))
                     if f.exists() and not a.rerun:
                         old = json.loads(f.read_text())
                         if old["settings"] == settings and old.get("dataset_sha256") == sha:
