@@ -21,6 +21,7 @@ use burn::nn::Linear;
 use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor, TensorData};
 
+use crate::dataset::Transitions;
 use crate::model::elbo::{self, Latent};
 use crate::model::{LatentKind, LatentModel, ModelConfig};
 use crate::penalty::{FeatureMode, Penalty, PenaltyForm, RffParams};
@@ -311,6 +312,49 @@ impl FeatureMap {
     pub fn device(&self) -> &Device {
         &self.device
     }
+
+    /// The critics' input of φ, z̄ and σ² ([`Input`]).
+    fn input(&self, phi: Tensor<2>, z: Tensor<2>, var: Option<Tensor<2>>) -> Tensor<2> {
+        match (self.input, var) {
+            (Input::Phi, _) => phi,
+            (Input::PhiLatent, _) => Tensor::cat(vec![phi, z], 1),
+            (Input::PhiMoments, Some(var)) => Tensor::cat(vec![phi, z, var], 1),
+            (Input::PhiMoments, None) => {
+                unreachable!("FeatureMap::with_learned refuses a categorical latent")
+            }
+        }
+    }
+
+    /// [x, r̂, b] of every (s, a) row of `data`, row-major,
+    /// [`FeatureMap::critic_dim`] + 2 values a row: what `encode` and
+    /// `penalty` give a batch of those rows, bit for bit, computed `chunk`
+    /// rows at a time (the batch size, so that every matrix product has a
+    /// batch's shape). For a frozen model with closed-form features, whose
+    /// values never change (Monte Carlo features are drawn anew each batch).
+    pub fn encode_rows(&self, data: &Transitions, chunk: usize) -> Result<Vec<f32>> {
+        debug_assert!(
+            !self.needs_noise(),
+            "Monte Carlo features are drawn per batch"
+        );
+        let (od, ad, n) = (data.obs_dim, data.act_dim, data.len());
+        let mut out = Vec::with_capacity(n * (self.critic_dim() + 2));
+        for start in (0..n).step_by(chunk.max(1)) {
+            let rows = chunk.min(n - start);
+            let obs = data.obs[start * od..(start + rows) * od].to_vec();
+            let act = data.action[start * ad..(start + rows) * ad].to_vec();
+            let (phi, r_hat, z, var) = self.phi_latent(
+                elbo::matrix(obs, rows, od, &self.device),
+                elbo::matrix(act, rows, ad, &self.device),
+                None,
+            );
+            let b = FeatureMap::penalty(self, phi.clone());
+            let x = self.input(phi, z, var);
+            out.extend(crate::model::net::read(
+                Tensor::cat(vec![x, r_hat, b], 1).detach(),
+            )?);
+        }
+        Ok(out)
+    }
 }
 
 impl super::sac::CriticInput for FeatureMap {
@@ -324,14 +368,7 @@ impl super::sac::CriticInput for FeatureMap {
     ) -> (Tensor<2>, Tensor<2>) {
         let noise = self.noise(obs.dims()[0], rng);
         let (phi, r_hat, z, var) = self.phi_latent(obs, act, noise);
-        match (self.input, var) {
-            (Input::Phi, _) => (phi, r_hat),
-            (Input::PhiLatent, _) => (Tensor::cat(vec![phi, z], 1), r_hat),
-            (Input::PhiMoments, Some(var)) => (Tensor::cat(vec![phi, z, var], 1), r_hat),
-            (Input::PhiMoments, None) => {
-                unreachable!("FeatureMap::with_learned refuses a categorical latent")
-            }
-        }
+        (self.input(phi, z, var), r_hat)
     }
 
     /// b of the input's φ (its first m columns).

@@ -288,6 +288,9 @@ pub(crate) struct Batch {
     pub reward: Tensor<2>,
     pub next_obs: Tensor<2>,
     pub not_done: Tensor<2>,
+    /// The critic input x `[B, ·]`, r̂ `[B, 1]` and b `[B, 1]` of each
+    /// (s, a) row, when the table holds them ([`Table::with_encoded`]).
+    pub encoded: Option<[Tensor<2>; 3]>,
 }
 
 /// Transitions in flat row-major arrays: the dataset's (borrowed, so the
@@ -304,6 +307,10 @@ pub(crate) struct Table<'a> {
     /// Ring capacity (0: unbounded) and the next slot to overwrite.
     cap: usize,
     head: usize,
+    /// `enc_dim` values a row, each row's [x, r̂, b]; empty unless
+    /// [`Table::with_encoded`] set them.
+    encoded: Vec<f32>,
+    enc_dim: usize,
 }
 
 impl<'a> Table<'a> {
@@ -327,6 +334,20 @@ impl<'a> Table<'a> {
             not_done: Cow::Borrowed(not_done),
             cap: 0,
             head: 0,
+            encoded: Vec::new(),
+            enc_dim: 0,
+        }
+    }
+
+    /// The table with each row's critic input, r̂ and b
+    /// ([`FeatureMap::encode_rows`], `dim` values a row), drawn into
+    /// [`Batch::encoded`] instead of encoded again every batch.
+    fn with_encoded(self, encoded: Vec<f32>, dim: usize) -> Self {
+        debug_assert_eq!(encoded.len(), self.len() * dim);
+        Table {
+            encoded,
+            enc_dim: dim,
+            ..self
         }
     }
 
@@ -364,8 +385,8 @@ impl<'a> Table<'a> {
 
     /// Appends `rows` (uniform with replacement from `rng`) to the flat
     /// arrays of `out`.
-    fn draw(&self, rows: usize, rng: &mut ChaCha8Rng, out: &mut [Vec<f32>; 5]) {
-        let (od, ad) = (self.obs_dim, self.act_dim);
+    fn draw(&self, rows: usize, rng: &mut ChaCha8Rng, out: &mut [Vec<f32>; 6]) {
+        let (od, ad, ed) = (self.obs_dim, self.act_dim, self.enc_dim);
         for _ in 0..rows {
             let i = rng.random_range(0..self.len());
             out[0].extend_from_slice(&self.obs[i * od..(i + 1) * od]);
@@ -373,6 +394,7 @@ impl<'a> Table<'a> {
             out[2].push(self.reward[i]);
             out[3].extend_from_slice(&self.next_obs[i * od..(i + 1) * od]);
             out[4].push(self.not_done[i]);
+            out[5].extend_from_slice(&self.encoded[i * ed..(i + 1) * ed]);
         }
     }
 }
@@ -395,7 +417,7 @@ pub(crate) fn batch(
     rng: &mut ChaCha8Rng,
     device: &Device,
 ) -> Batch {
-    let mut out: [Vec<f32>; 5] = Default::default();
+    let mut out: [Vec<f32>; 6] = Default::default();
     match model {
         Some(m) if m.len() > 0 => {
             real.draw(real_rows, rng, &mut out);
@@ -403,14 +425,24 @@ pub(crate) fn batch(
         }
         _ => real.draw(size, rng, &mut out),
     }
-    let [o, a, r, n, d] = out;
-    let (od, ad) = (real.obs_dim, real.act_dim);
+    let [o, a, r, n, d, e] = out;
+    let (od, ad, ed) = (real.obs_dim, real.act_dim, real.enc_dim);
+    // Rows from a table without encodings leave the batch without them.
+    let encoded = (ed > 0 && e.len() == size * ed).then(|| {
+        let (x, rb): (Vec<_>, Vec<_>) = e.chunks(ed).map(|row| row.split_at(ed - 2)).unzip();
+        [
+            matrix(x.concat(), size, ed - 2, device),
+            matrix(rb.iter().map(|v| v[0]).collect(), size, 1, device),
+            matrix(rb.iter().map(|v| v[1]).collect(), size, 1, device),
+        ]
+    });
     Batch {
         obs: matrix(o, size, od, device),
         act: matrix(a, size, ad, device),
         reward: matrix(r, size, 1, device),
         next_obs: matrix(n, size, od, device),
         not_done: matrix(d, size, 1, device),
+        encoded,
     }
 }
 
@@ -494,8 +526,27 @@ pub fn train(
     config: &TrainConfig,
     progress: &dyn Progress,
 ) -> Result<TrainOutput> {
+    train_with(inputs, config, progress, ENCODE_ONCE_MAX)
+}
+
+/// Memory [`train`] may give the dataset rows' φ, r̂ and b, computed once
+/// (`Trainer::sac`): 2 GiB, about 700k rows of learned features at the
+/// paper's sizes (d_z = m = 256). A larger dataset encodes its rows in
+/// every batch, to the same bits.
+const ENCODE_ONCE_MAX: usize = 2 << 30;
+
+/// [`train`] with `encode_once_max` bytes for the rows' encodings (0: none
+/// kept, every batch encoded anew).
+pub(crate) fn train_with(
+    inputs: &Inputs<'_>,
+    config: &TrainConfig,
+    progress: &dyn Progress,
+    encode_once_max: usize,
+) -> Result<TrainOutput> {
     let eval_threads = rayon::current_num_threads();
-    crate::model::on_one_thread(|| train_on_this_thread(inputs, config, progress, eval_threads))
+    crate::model::on_one_thread(|| {
+        train_on_this_thread(inputs, config, progress, eval_threads, encode_once_max)
+    })
 }
 
 fn train_on_this_thread(
@@ -503,6 +554,7 @@ fn train_on_this_thread(
     config: &TrainConfig,
     progress: &dyn Progress,
     eval_threads: usize,
+    encode_once_max: usize,
 ) -> Result<TrainOutput> {
     config.validate()?;
     let data = inputs.data;
@@ -549,6 +601,7 @@ fn train_on_this_thread(
         device,
         env,
         eval_threads,
+        encode_once_max,
     };
     let started = Instant::now();
     let task = progress.task(
@@ -583,6 +636,8 @@ struct Trainer<'a> {
     env: Option<EnvId>,
     /// Threads for the evaluation episodes.
     eval_threads: usize,
+    /// Bytes the dataset rows' encodings may take ([`train_with`]).
+    encode_once_max: usize,
 }
 
 impl Trainer<'_> {
@@ -853,6 +908,20 @@ impl Trainer<'_> {
         let rollouts = c.pessimism == Pessimism::ModelRollouts;
         if rollouts {
             self.model_buffer = Some(Table::ring(self.real.obs_dim, ad, c.model_buffer));
+        }
+        // A frozen model's closed-form φ, r̂ and b of a dataset row never
+        // change: computed once for every row (when they fit in
+        // `encode_once_max` bytes), not again in every batch. Batches with
+        // model rows encode as they go.
+        let dim = f.critic_dim() + 2;
+        if c.feature_updates_per_step == 0
+            && !f.needs_noise()
+            && !rollouts
+            && data.len() * dim * 4 <= self.encode_once_max
+        {
+            let encoded = f.encode_rows(data, c.batch_size)?;
+            tracing::debug!("encoded the {} dataset rows once", data.len());
+            self.real = std::mem::take(&mut self.real).with_encoded(encoded, dim);
         }
         let mut rollout_rng = rng(c.seed, stream::ROLLOUT);
         let mut latent = (c.feature_updates_per_step > 0)

@@ -161,9 +161,15 @@ impl Sac {
         let (x_n, r_n) = (x_n.detach(), r_n.detach());
         let mut v = self.target.min(x_n.clone(), r_n) - alpha.clone() * next_logp;
         let logged = b.act.clone();
-        let (x, r_hat) = input.encode(b.obs.clone(), b.act, noise);
-        let (x, r_hat) = (x.detach(), r_hat.detach());
-        let b_data = input.penalty(x.clone()).detach();
+        let (x, r_hat, b_data) = match b.encoded {
+            Some([x, r_hat, b_data]) => (x, r_hat, b_data),
+            None => {
+                let (x, r_hat) = input.encode(b.obs.clone(), b.act, noise);
+                let (x, r_hat) = (x.detach(), r_hat.detach());
+                let b_data = input.penalty(x.clone()).detach();
+                (x, r_hat, b_data)
+            }
+        };
         let mut reward = b.reward;
         if hp.next_b != 0.0 {
             v = v + input.penalty(x_n) * hp.next_b;

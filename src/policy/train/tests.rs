@@ -465,6 +465,86 @@ fn the_same_seed_gives_the_same_policy_bits() {
     }
 }
 
+/// A batch drawn from a table with its rows' encodings carries, for each
+/// of its rows, the x, r̂ and b that encoding the batch gives, bit for bit.
+#[test]
+fn a_batch_draws_the_encodings_of_its_rows() {
+    let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
+    let device = cpu().autodiff();
+    let f = FeatureMap::new(&model, &penalty, &device)
+        .unwrap()
+        .with_learned(true)
+        .unwrap();
+    let dim = f.critic_dim() + 2;
+    let table = Table::of(&data).with_encoded(f.encode_rows(&data, 48).unwrap(), dim);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    for _ in 0..3 {
+        let b = batch(&table, None, 48, 48, &mut rng, &device);
+        let [x, r_hat, b_data] = b.encoded.expect("the table has encodings");
+        let (want_x, want_r) = sac::CriticInput::encode(&f, b.obs, b.act, &mut rng);
+        let want_b = sac::CriticInput::penalty(&f, want_x.clone());
+        let bits = |t: Tensor<2>| {
+            read(t)
+                .unwrap()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(x), bits(want_x));
+        assert_eq!(bits(r_hat), bits(want_r));
+        assert_eq!(bits(b_data), bits(want_b));
+    }
+}
+
+/// The dataset rows' φ, r̂ and b computed once give the policy, and every
+/// logged number, of encoding them in every batch, bit for bit: each
+/// critic input (φ; [φ, z̄]; [φ, μ, σ²]) and both latents, with a batch
+/// size that leaves a short last chunk (800 rows, 48 a batch).
+#[test]
+fn encoding_the_rows_once_changes_no_bit() {
+    for kind in [LatentKind::Gaussian, LatentKind::Categorical] {
+        let (model, penalty, data) = fitted(kind, FeatureMode::ClosedForm);
+        let meta = no_env_meta(&data);
+        let inputs = Inputs {
+            data: &data,
+            meta: &meta,
+            lvrep: Some((&model, &penalty)),
+        };
+        let gaussian = kind == LatentKind::Gaussian;
+        for (critic_latent, learn_features) in [(false, false), (true, false), (false, gaussian)] {
+            let config = TrainConfig {
+                batch_size: 48,
+                critic_latent,
+                learn_features,
+                ..tiny_config(Algo::LvrepSac, Pessimism::PenalisedBootstrap, 5)
+            };
+            let run = |max| train_with(&inputs, &config, &NoProgress, max).unwrap();
+            let (once, per_batch) = (run(ENCODE_ONCE_MAX), run(0));
+            let what = format!("{kind:?} latent {critic_latent} learned {learn_features}");
+            assert_eq!(bits(&once.last), bits(&per_batch.last), "{what}");
+            let logged = |o: &TrainOutput| {
+                o.curve
+                    .iter()
+                    .map(|r| {
+                        format!(
+                            "{:?}",
+                            (
+                                r.loss,
+                                r.actor_loss,
+                                r.alpha,
+                                r.q_mean,
+                                r.b_data,
+                                r.b_policy
+                            )
+                        )
+                    })
+                    .collect::<Vec<_>>()
+            };
+            assert_eq!(logged(&once), logged(&per_batch), "{what}");
+        }
+    }
+}
+
 #[test]
 fn sac_without_a_penalty_and_a_mismatched_penalty_are_refused() {
     let (_, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
