@@ -43,9 +43,13 @@ LV-Rep with TD3+BC's behaviour term in its actor's loss (`bc_weight`, not in
 the paper) at ℓ = 16 (LVREP_PIPELINES). `lvrep+bc+lf`: `lvrep+bc` with the
 KL term weighted 0.01 and critics that learn their random features
 (`learn_features`). `lvrep+bc1+lf+t0`: `lvrep+bc+lf` with the temperature
-held near 0 and `bc_weight` 1.0. `sac+bc`: lvrep's SAC with the same
+held near 0 and `bc_weight` 1.0. `lvrep+td3bc+lf`: the pair's model, penalty
+and learned features under `lvrep-td3bc`'s settings (below). `sac+bc`: lvrep's SAC with the same
 actor loss but the critic on (s, a) (`train` with `algo = "sac"`), the
-control for what the critic on φ changes.
+control for what the critic on φ changes. `sac+bc1+t0`: the same control for
+`lvrep+bc1+lf+t0` (its actor's settings, the critic on (s, a)). `lvrep-td3bc`:
+lvrep's SAC set up as TD3+BC (LVREP_PIPELINES), the check of lvrep's actor and
+critic machinery against d3rlpy's TD3+BC (not a peer in the speed ratio).
 """
 
 import argparse
@@ -302,6 +306,12 @@ LVREP_PIPELINES = {
     # probes of offline-notes.md (eleventh and twelfth sittings).
     "lvrep+bc1+lf+t0": PAIR.replace("{train}", "bc_weight = 1.0\nlearn_features = true\n"
                                                "init_temperature = 0.001\nalpha_lr = 1e-12\n"),
+    # The pair (`lvrep+bc+lf`'s fit, penalty and learned features) under
+    # `lvrep-td3bc`'s actor and critic settings: LV-Rep as TD3+BC is set up.
+    "lvrep+td3bc+lf": PAIR.replace("{train}", "bc_weight = 0.4\nlearn_features = true\n"
+                                              "init_temperature = 0.001\nalpha_lr = 1e-12\n"
+                                              "actor_every = 2\ntarget_noise = 0.2\n"
+                                              "target_noise_clip = 0.5\n"),
     "lvrep-bc": PIPELINE_HEAD + """[stages.policy]
 kind = "train"
 data = {{ stage = "dataset" }}
@@ -316,6 +326,34 @@ data = {{ stage = "dataset" }}
 [stages.policy.train]
 algo = "sac"
 bc_weight = 0.4
+""" + TRAIN_BUDGET,
+    # The same control for `lvrep+bc1+lf+t0`: its actor's settings (the
+    # behaviour term at α = 1, the temperature held near 0), the critic on
+    # (s, a).
+    "sac+bc1+t0": PIPELINE_HEAD + """[stages.policy]
+kind = "train"
+data = {{ stage = "dataset" }}
+[stages.policy.train]
+algo = "sac"
+bc_weight = 1.0
+init_temperature = 0.001
+alpha_lr = 1e-12
+""" + TRAIN_BUDGET,
+    # lvrep's own TD3+BC, as near d3rlpy's as `train` comes: the critic on
+    # (s, a), the behaviour term at TD3+BC's α = 2.5 (`bc_weight` 0.4), the
+    # temperature held near 0, the policy delay 2 and target smoothing 0.2
+    # (clip 0.5). The actor stays tanh-Gaussian (d3rlpy's is deterministic).
+    "lvrep-td3bc": PIPELINE_HEAD + """[stages.policy]
+kind = "train"
+data = {{ stage = "dataset" }}
+[stages.policy.train]
+algo = "sac"
+bc_weight = 0.4
+init_temperature = 0.001
+alpha_lr = 1e-12
+actor_every = 2
+target_noise = 0.2
+target_noise_clip = 0.5
 """ + TRAIN_BUDGET,
 }
 
