@@ -288,6 +288,22 @@ penalty = {{ stage = "penalty" }}
 # fields left to fill.
 PAIR = (LV_REP.replace("[stages.penalty]\n", "[stages.model.model]\nkl_weight = 0.01\n[stages.penalty]\n")
         .replace("{penalty}", "[stages.penalty.penalty]\nlength_scale = 16.0\n"))
+# Training fields the settings share: the temperature held near 0 (a nearly
+# deterministic actor, as TD3+BC's), and TD3's policy delay and target
+# smoothing (TD3+BC's 2, 0.2 and clip 0.5).
+T0 = "init_temperature = 0.001\nalpha_lr = 1e-12\n"
+TD3 = "actor_every = 2\ntarget_noise = 0.2\ntarget_noise_clip = 0.5\n"
+
+
+def train_only(fields):
+    """A pipeline of lvrep's `train` alone (no model, no penalty) with `fields`."""
+    return PIPELINE_HEAD + """[stages.policy]
+kind = "train"
+data = {{ stage = "dataset" }}
+[stages.policy.train]
+""" + fields + TRAIN_BUDGET
+
+
 LVREP_PIPELINES = {
     "lvrep": LV_REP.replace("{penalty}", "").replace("{train}", ""),
     # LV-Rep with TD3+BC's behaviour term in the actor's loss (`bc_weight`
@@ -300,61 +316,25 @@ LVREP_PIPELINES = {
     # SAC (online-notes.md): the KL term weighted 0.01 in the fit, and
     # critics that learn their random features from the prior's moments.
     "lvrep+bc+lf": PAIR.replace("{train}", "bc_weight = 0.4\nlearn_features = true\n"),
-    # `lvrep+bc+lf` with a nearly deterministic actor, as TD3+BC's (the
-    # temperature held near 0: `init_temperature` 0.001, `alpha_lr` 1e-12)
-    # and the behaviour term at TD3+BC's α = 1 (`bc_weight` 1.0): the
-    # probes of offline-notes.md (eleventh and twelfth sittings).
-    "lvrep+bc1+lf+t0": PAIR.replace("{train}", "bc_weight = 1.0\nlearn_features = true\n"
-                                               "init_temperature = 0.001\nalpha_lr = 1e-12\n"),
+    # `lvrep+bc+lf` with a nearly deterministic actor and the behaviour
+    # term at TD3+BC's α = 1 (`bc_weight` 1.0): the probes of
+    # offline-notes.md (eleventh and twelfth sittings).
+    "lvrep+bc1+lf+t0": PAIR.replace("{train}", "bc_weight = 1.0\nlearn_features = true\n" + T0),
     # The pair (`lvrep+bc+lf`'s fit, penalty and learned features) under
     # `lvrep-td3bc`'s actor and critic settings: LV-Rep as TD3+BC is set up.
-    "lvrep+td3bc+lf": PAIR.replace("{train}", "bc_weight = 0.4\nlearn_features = true\n"
-                                              "init_temperature = 0.001\nalpha_lr = 1e-12\n"
-                                              "actor_every = 2\ntarget_noise = 0.2\n"
-                                              "target_noise_clip = 0.5\n"),
-    "lvrep-bc": PIPELINE_HEAD + """[stages.policy]
-kind = "train"
-data = {{ stage = "dataset" }}
-[stages.policy.train]
-algo = "bc"
-""" + TRAIN_BUDGET,
+    "lvrep+td3bc+lf": PAIR.replace("{train}", "bc_weight = 0.4\nlearn_features = true\n" + T0 + TD3),
+    "lvrep-bc": train_only('algo = "bc"\n'),
     # The control for φ: `lvrep+bc`'s actor loss and SAC, the critic on
-    # (s, a) instead of φ (no model, no penalty).
-    "sac+bc": PIPELINE_HEAD + """[stages.policy]
-kind = "train"
-data = {{ stage = "dataset" }}
-[stages.policy.train]
-algo = "sac"
-bc_weight = 0.4
-""" + TRAIN_BUDGET,
-    # The same control for `lvrep+bc1+lf+t0`: its actor's settings (the
-    # behaviour term at α = 1, the temperature held near 0), the critic on
-    # (s, a).
-    "sac+bc1+t0": PIPELINE_HEAD + """[stages.policy]
-kind = "train"
-data = {{ stage = "dataset" }}
-[stages.policy.train]
-algo = "sac"
-bc_weight = 1.0
-init_temperature = 0.001
-alpha_lr = 1e-12
-""" + TRAIN_BUDGET,
+    # (s, a) instead of φ.
+    "sac+bc": train_only('algo = "sac"\nbc_weight = 0.4\n'),
+    # The same control for `lvrep+bc1+lf+t0`: its actor's settings, the
+    # critic on (s, a).
+    "sac+bc1+t0": train_only('algo = "sac"\nbc_weight = 1.0\n' + T0),
     # lvrep's own TD3+BC, as near d3rlpy's as `train` comes: the critic on
     # (s, a), the behaviour term at TD3+BC's α = 2.5 (`bc_weight` 0.4), the
-    # temperature held near 0, the policy delay 2 and target smoothing 0.2
-    # (clip 0.5). The actor stays tanh-Gaussian (d3rlpy's is deterministic).
-    "lvrep-td3bc": PIPELINE_HEAD + """[stages.policy]
-kind = "train"
-data = {{ stage = "dataset" }}
-[stages.policy.train]
-algo = "sac"
-bc_weight = 0.4
-init_temperature = 0.001
-alpha_lr = 1e-12
-actor_every = 2
-target_noise = 0.2
-target_noise_clip = 0.5
-""" + TRAIN_BUDGET,
+    # temperature near 0, TD3's delay and smoothing. The actor stays
+    # tanh-Gaussian (d3rlpy's is deterministic).
+    "lvrep-td3bc": train_only('algo = "sac"\nbc_weight = 0.4\n' + T0 + TD3),
 }
 
 
