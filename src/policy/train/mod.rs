@@ -911,8 +911,8 @@ impl Trainer<'_> {
         }
         // A frozen model's closed-form φ, r̂ and b of a dataset row never
         // change: computed once for every row (when they fit in
-        // `encode_once_max` bytes), not again in every batch. Batches with
-        // model rows encode as they go.
+        // `encode_once_max` bytes), not again in every batch. With model
+        // rollouts, whose rows have none, every batch encodes as before.
         let dim = f.critic_dim() + 2;
         if c.feature_updates_per_step == 0
             && !f.needs_noise()
