@@ -325,19 +325,24 @@ impl FeatureMap {
         }
     }
 
-    /// [x, r̂, b] of every (s, a) row of `data`, row-major,
-    /// [`FeatureMap::critic_dim`] + 2 values a row: what `encode` and
+    /// x, r̂ and b of every (s, a) row of `data`: what `encode` and
     /// `penalty` give a batch of those rows, bit for bit, computed `chunk`
     /// rows at a time (the batch size, so that every matrix product has a
     /// batch's shape). For a frozen model with closed-form features, whose
     /// values never change (Monte Carlo features are drawn anew each batch).
-    pub fn encode_rows(&self, data: &Transitions, chunk: usize) -> Result<Vec<f32>> {
+    pub fn encode_rows(&self, data: &Transitions, chunk: usize) -> Result<Encoded> {
         debug_assert!(
             !self.needs_noise(),
             "Monte Carlo features are drawn per batch"
         );
         let (od, ad, n) = (data.obs_dim, data.act_dim, data.len());
-        let mut out = Vec::with_capacity(n * (self.critic_dim() + 2));
+        let dim = self.critic_dim();
+        let mut out = Encoded {
+            x: Vec::with_capacity(n * dim),
+            r_hat: Vec::with_capacity(n),
+            b: Vec::with_capacity(n),
+            dim,
+        };
         for start in (0..n).step_by(chunk.max(1)) {
             let rows = chunk.min(n - start);
             let obs = data.obs[start * od..(start + rows) * od].to_vec();
@@ -347,14 +352,22 @@ impl FeatureMap {
                 elbo::matrix(act, rows, ad, &self.device),
                 None,
             );
-            let b = FeatureMap::penalty(self, phi.clone());
-            let x = self.input(phi, z, var);
-            out.extend(crate::model::net::read(
-                Tensor::cat(vec![x, r_hat, b], 1).detach(),
-            )?);
+            let read = |t: Tensor<2>| crate::model::net::read(t.detach());
+            out.b.extend(read(FeatureMap::penalty(self, phi.clone()))?);
+            out.x.extend(read(self.input(phi, z, var))?);
+            out.r_hat.extend(read(r_hat)?);
         }
         Ok(out)
     }
+}
+
+/// Every dataset row's critic input x (`dim` values a row, row-major), r̂
+/// and b, computed once ([`FeatureMap::encode_rows`]).
+pub struct Encoded {
+    pub x: Vec<f32>,
+    pub r_hat: Vec<f32>,
+    pub b: Vec<f32>,
+    pub dim: usize,
 }
 
 impl super::sac::CriticInput for FeatureMap {

@@ -35,7 +35,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 pub use config::{Algo, Pessimism, TrainConfig};
-use features::FeatureMap;
+use features::{Encoded, FeatureMap};
 use nets::{ActorNet, Critics};
 use sac::Sac;
 
@@ -307,10 +307,9 @@ pub(crate) struct Table<'a> {
     /// Ring capacity (0: unbounded) and the next slot to overwrite.
     cap: usize,
     head: usize,
-    /// `enc_dim` values a row, each row's [x, r̂, b]; empty unless
-    /// [`Table::with_encoded`] set them.
-    encoded: Vec<f32>,
-    enc_dim: usize,
+    /// Each row's critic input, r̂ and b, when [`Table::with_encoded`]
+    /// set them.
+    encoded: Option<Encoded>,
 }
 
 impl<'a> Table<'a> {
@@ -334,19 +333,17 @@ impl<'a> Table<'a> {
             not_done: Cow::Borrowed(not_done),
             cap: 0,
             head: 0,
-            encoded: Vec::new(),
-            enc_dim: 0,
+            encoded: None,
         }
     }
 
     /// The table with each row's critic input, r̂ and b
-    /// ([`FeatureMap::encode_rows`], `dim` values a row), drawn into
-    /// [`Batch::encoded`] instead of encoded again every batch.
-    fn with_encoded(self, encoded: Vec<f32>, dim: usize) -> Self {
-        debug_assert_eq!(encoded.len(), self.len() * dim);
+    /// ([`FeatureMap::encode_rows`]), drawn into [`Batch::encoded`]
+    /// instead of encoded again every batch.
+    fn with_encoded(self, encoded: Encoded) -> Self {
+        debug_assert_eq!(encoded.b.len(), self.len());
         Table {
-            encoded,
-            enc_dim: dim,
+            encoded: Some(encoded),
             ..self
         }
     }
@@ -385,8 +382,8 @@ impl<'a> Table<'a> {
 
     /// Appends `rows` (uniform with replacement from `rng`) to the flat
     /// arrays of `out`.
-    fn draw(&self, rows: usize, rng: &mut ChaCha8Rng, out: &mut [Vec<f32>; 6]) {
-        let (od, ad, ed) = (self.obs_dim, self.act_dim, self.enc_dim);
+    fn draw(&self, rows: usize, rng: &mut ChaCha8Rng, out: &mut [Vec<f32>; 8]) {
+        let (od, ad) = (self.obs_dim, self.act_dim);
         for _ in 0..rows {
             let i = rng.random_range(0..self.len());
             out[0].extend_from_slice(&self.obs[i * od..(i + 1) * od]);
@@ -394,7 +391,11 @@ impl<'a> Table<'a> {
             out[2].push(self.reward[i]);
             out[3].extend_from_slice(&self.next_obs[i * od..(i + 1) * od]);
             out[4].push(self.not_done[i]);
-            out[5].extend_from_slice(&self.encoded[i * ed..(i + 1) * ed]);
+            if let Some(e) = &self.encoded {
+                out[5].extend_from_slice(&e.x[i * e.dim..(i + 1) * e.dim]);
+                out[6].push(e.r_hat[i]);
+                out[7].push(e.b[i]);
+            }
         }
     }
 }
@@ -417,7 +418,7 @@ pub(crate) fn batch(
     rng: &mut ChaCha8Rng,
     device: &Device,
 ) -> Batch {
-    let mut out: [Vec<f32>; 6] = Default::default();
+    let mut out: [Vec<f32>; 8] = Default::default();
     match model {
         Some(m) if m.len() > 0 => {
             real.draw(real_rows, rng, &mut out);
@@ -425,15 +426,14 @@ pub(crate) fn batch(
         }
         _ => real.draw(size, rng, &mut out),
     }
-    let [o, a, r, n, d, e] = out;
-    let (od, ad, ed) = (real.obs_dim, real.act_dim, real.enc_dim);
+    let [o, a, r, n, d, x, r_hat, b] = out;
+    let (od, ad) = (real.obs_dim, real.act_dim);
     // Rows from a table without encodings leave the batch without them.
-    let encoded = (ed > 0 && e.len() == size * ed).then(|| {
-        let (x, rb): (Vec<_>, Vec<_>) = e.chunks(ed).map(|row| row.split_at(ed - 2)).unzip();
+    let encoded = real.encoded.as_ref().filter(|_| b.len() == size).map(|e| {
         [
-            matrix(x.concat(), size, ed - 2, device),
-            matrix(rb.iter().map(|v| v[0]).collect(), size, 1, device),
-            matrix(rb.iter().map(|v| v[1]).collect(), size, 1, device),
+            matrix(x, size, e.dim, device),
+            matrix(r_hat, size, 1, device),
+            matrix(b, size, 1, device),
         ]
     });
     Batch {
@@ -913,15 +913,14 @@ impl Trainer<'_> {
         // change: computed once for every row (when they fit in
         // `encode_once_max` bytes), not again in every batch. With model
         // rollouts, whose rows have none, every batch encodes as before.
-        let dim = f.critic_dim() + 2;
         if c.feature_updates_per_step == 0
             && !f.needs_noise()
             && !rollouts
-            && data.len() * dim * 4 <= self.encode_once_max
+            && data.len() * (f.critic_dim() + 2) * 4 <= self.encode_once_max
         {
             let encoded = f.encode_rows(data, c.batch_size)?;
             tracing::debug!("encoded the {} dataset rows once", data.len());
-            self.real = std::mem::take(&mut self.real).with_encoded(encoded, dim);
+            self.real = std::mem::take(&mut self.real).with_encoded(encoded);
         }
         let mut rollout_rng = rng(c.seed, stream::ROLLOUT);
         let mut latent = (c.feature_updates_per_step > 0)

@@ -475,8 +475,7 @@ fn a_batch_draws_the_encodings_of_its_rows() {
         .unwrap()
         .with_learned(true)
         .unwrap();
-    let dim = f.critic_dim() + 2;
-    let table = Table::of(&data).with_encoded(f.encode_rows(&data, 48).unwrap(), dim);
+    let table = Table::of(&data).with_encoded(f.encode_rows(&data, 48).unwrap());
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     for _ in 0..3 {
         let b = batch(&table, None, 48, 48, &mut rng, &device);
