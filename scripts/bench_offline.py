@@ -44,7 +44,9 @@ the paper) at ℓ = 16 (LVREP_PIPELINES). `lvrep+bc+lf`: `lvrep+bc` with the
 KL term weighted 0.01 and critics that learn their random features
 (`learn_features`). `lvrep+bc1+lf+t0`: `lvrep+bc+lf` with the temperature
 held near 0 and `bc_weight` 1.0. `lvrep+td3bc+lf`: the pair's model, penalty
-and learned features under `lvrep-td3bc`'s settings (below). `sac+bc`: lvrep's SAC with the same
+and learned features under `lvrep-td3bc`'s settings (below). `lvrep+td3bc+sa`:
+the pair's model and penalty under the same settings, the critic on [φ, s, a]
+(`critic_state_action`). `sac+bc`: lvrep's SAC with the same
 actor loss but the critic on (s, a) (`train` with `algo = "sac"`), the
 control for what the critic on φ changes. `sac+bc1+t0`: the same control for
 `lvrep+bc1+lf+t0` (its actor's settings, the critic on (s, a)). `lvrep-td3bc`:
@@ -323,6 +325,10 @@ LVREP_PIPELINES = {
     # The pair (`lvrep+bc+lf`'s fit, penalty and learned features) under
     # `lvrep-td3bc`'s actor and critic settings: LV-Rep as TD3+BC is set up.
     "lvrep+td3bc+lf": PAIR.replace("{train}", "bc_weight = 0.4\nlearn_features = true\n" + T0 + TD3),
+    # The pair's model and penalty under the same settings, the critics on
+    # [φ, s, a] (not the paper's critic): what the penalty adds to a critic
+    # whose basis holds (s, a).
+    "lvrep+td3bc+sa": PAIR.replace("{train}", "bc_weight = 0.4\ncritic_state_action = true\n" + T0 + TD3),
     "lvrep-bc": train_only('algo = "bc"\n'),
     # The control for φ: `lvrep+bc`'s actor loss and SAC, the critic on
     # (s, a) instead of φ.

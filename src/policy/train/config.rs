@@ -94,6 +94,13 @@ pub struct TrainConfig {
     /// z to a learned layer in its critic; b stays φᵀΣ⁻¹φ. Not the paper's
     /// critic (an MLP on φ alone). Default false.
     pub critic_latent: bool,
+    /// `lvrep_sac`: the critics see (s, a), normalised as the latent
+    /// model's input, beside φ, so that their basis holds the plain
+    /// critic's; φ still carries b = φᵀΣ⁻¹φ to targets and actor. Not the
+    /// paper's critic (an MLP on φ alone): the probe of whether LV-Rep's
+    /// penalty adds to a critic on (s, a). Not with `critic_latent` or
+    /// `learn_features`. Default false.
+    pub critic_state_action: bool,
     /// `lvrep_sac`: each critic learns its own random features of the
     /// latent, φ_θ = √(2/m) exp(−½ σ²(ω⊙ω)ᵀ) ⊙ cos(μωᵀ + b) from the
     /// prior's μ and σ², ω and b starting at the penalty's (so at the start
@@ -159,6 +166,7 @@ impl Default for TrainConfig {
             target_noise: 0.0,
             target_noise_clip: 0.5,
             critic_latent: false,
+            critic_state_action: false,
             learn_features: false,
             rollout_horizon: 5,
             rollout_batch: 1000,
@@ -257,17 +265,19 @@ impl TrainConfig {
         if self.eval_episodes == 0 {
             return bad("`eval_episodes` must be at least 1".into());
         }
-        for (name, on) in [
+        let inputs = [
             ("critic_latent", self.critic_latent),
+            ("critic_state_action", self.critic_state_action),
             ("learn_features", self.learn_features),
-        ] {
+        ];
+        for (name, on) in inputs {
             if on && self.algo != Algo::LvrepSac {
                 return bad(format!("`{name}` applies to `algo = \"lvrep_sac\"` only"));
             }
         }
-        if self.critic_latent && self.learn_features {
+        if inputs.iter().filter(|(_, on)| *on).count() > 1 {
             return bad(
-                "`critic_latent` and `learn_features` are two critic inputs: pick one".into(),
+                "`critic_latent`, `critic_state_action` and `learn_features` are three critic inputs: pick one".into(),
             );
         }
         Ok(())
@@ -281,30 +291,35 @@ mod tests {
     /// A field that only one algorithm reads is an error with another.
     #[test]
     fn critic_inputs_need_lvrep_sac() {
-        let with = |algo, latent, learned| TrainConfig {
+        let with = |algo, [latent, sa, learned]: [bool; 3]| TrainConfig {
             algo,
             critic_latent: latent,
+            critic_state_action: sa,
             learn_features: learned,
             ..Default::default()
         };
-        for (latent, learned, name) in [
-            (true, false, "critic_latent"),
-            (false, true, "learn_features"),
+        for (on, name) in [
+            ([true, false, false], "critic_latent"),
+            ([false, true, false], "critic_state_action"),
+            ([false, false, true], "learn_features"),
         ] {
-            assert!(with(Algo::LvrepSac, latent, learned).validate().is_ok());
+            assert!(with(Algo::LvrepSac, on).validate().is_ok());
             for algo in [Algo::Bc, Algo::Sac] {
-                let e = with(algo, latent, learned)
-                    .validate()
-                    .unwrap_err()
-                    .to_string();
+                let e = with(algo, on).validate().unwrap_err().to_string();
                 assert!(e.contains(name), "{e}");
             }
         }
-        let e = with(Algo::LvrepSac, true, true)
-            .validate()
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("pick one"), "{e}");
+        for two in [
+            [true, true, false],
+            [true, false, true],
+            [false, true, true],
+        ] {
+            let e = with(Algo::LvrepSac, two)
+                .validate()
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("pick one"), "{e}");
+        }
     }
 
     /// `actor_every` ≥ 1, the target noise and its clip ≥ 0, and neither

@@ -94,6 +94,22 @@ enum Input {
     /// [φ, μ, σ²], the prior's moments, from which critics with learned
     /// random features compute their own φ ([`FeatureMap::with_learned`]).
     PhiMoments,
+    /// [φ, x], x = (s, a) normalised as the model's input
+    /// ([`FeatureMap::with_state_action`]).
+    PhiStateAction,
+}
+
+/// What one pass through the model's prior gives: φ and r̂, and what the
+/// critics' other inputs are made of.
+struct Prior {
+    phi: Tensor<2>,
+    r_hat: Tensor<2>,
+    /// The prior's mean (Gaussian) or class probabilities, `[B, d_z]`.
+    z: Tensor<2>,
+    /// The Gaussian prior's variance σ², `[B, d_z]`.
+    var: Option<Tensor<2>>,
+    /// (s, a) normalised, the prior's input, `[B, obs_dim + act_dim]`.
+    x: Tensor<2>,
 }
 
 /// A `[1, n]` tensor of `values`.
@@ -178,6 +194,16 @@ impl FeatureMap {
         self
     }
 
+    /// Whether the critics also see (s, a), normalised as the model's
+    /// input, beside φ (`train`'s `critic_state_action`); b is still
+    /// computed from φ alone.
+    pub fn with_state_action(mut self, on: bool) -> Self {
+        if on {
+            self.input = Input::PhiStateAction;
+        }
+        self
+    }
+
     /// Whether the critics learn their own random features (`train`'s and
     /// `online`'s `learn_features`): their input is then [φ, μ, σ²] (they
     /// start from [`learned_start`]). A Gaussian latent only; b is still
@@ -201,13 +227,14 @@ impl FeatureMap {
     }
 
     /// The size of the critics' input: m, plus z̄'s with the latent, plus
-    /// μ's and σ²'s with learned features.
+    /// μ's and σ²'s with learned features, plus (s, a)'s.
     pub fn critic_dim(&self) -> usize {
         self.m
             + match self.input {
                 Input::Phi => 0,
                 Input::PhiLatent => self.config.z_dim(),
                 Input::PhiMoments => 2 * self.config.z_dim(),
+                Input::PhiStateAction => self.sa_mean.dims()[1],
             }
     }
 
@@ -236,21 +263,14 @@ impl FeatureMap {
         act: Tensor<2>,
         noise: Option<Tensor<2>>,
     ) -> (Tensor<2>, Tensor<2>) {
-        let (phi, r_hat, _, _) = self.phi_latent(obs, act, noise);
-        (phi, r_hat)
+        let p = self.prior(obs, act, noise);
+        (p.phi, p.r_hat)
     }
 
-    /// [`FeatureMap::phi`], z̄, the prior's mean (Gaussian) or class
-    /// probabilities (categorical), `[B, d_z]`, and the Gaussian prior's
-    /// variance σ², `[B, d_z]`.
-    fn phi_latent(
-        &self,
-        obs: Tensor<2>,
-        act: Tensor<2>,
-        noise: Option<Tensor<2>>,
-    ) -> (Tensor<2>, Tensor<2>, Tensor<2>, Option<Tensor<2>>) {
+    /// [`FeatureMap::phi`] and the rest of the prior's pass ([`Prior`]).
+    fn prior(&self, obs: Tensor<2>, act: Tensor<2>, noise: Option<Tensor<2>>) -> Prior {
         let x = (Tensor::cat(vec![obs, act], 1) - self.sa_mean.clone()) / self.sa_std.clone();
-        let latent = elbo::prior(&self.net, x, &self.config);
+        let latent = elbo::prior(&self.net, x.clone(), &self.config);
         let (phi, z_mean, z_var) = match latent {
             Latent::Gaussian { mean, log_std } => {
                 let r = self
@@ -275,7 +295,13 @@ impl FeatureMap {
         let bounds = (self.config.log_std_min, self.config.log_std_max);
         let r_n = self.net.decoder.forward(z_mean.clone(), bounds).reward;
         let r_hat = r_n * self.reward_std + self.reward_mean;
-        (phi, r_hat, z_mean, z_var)
+        Prior {
+            phi,
+            r_hat,
+            z: z_mean,
+            var: z_var,
+            x,
+        }
     }
 
     /// [`FeatureMap::phi`] with the Monte Carlo noise, when the features
@@ -313,15 +339,16 @@ impl FeatureMap {
         &self.device
     }
 
-    /// The critics' input of φ, z̄ and σ² ([`Input`]).
-    fn input(&self, phi: Tensor<2>, z: Tensor<2>, var: Option<Tensor<2>>) -> Tensor<2> {
-        match (self.input, var) {
-            (Input::Phi, _) => phi,
-            (Input::PhiLatent, _) => Tensor::cat(vec![phi, z], 1),
-            (Input::PhiMoments, Some(var)) => Tensor::cat(vec![phi, z, var], 1),
+    /// The critics' input ([`Input`]) of a pass through the prior.
+    fn input(&self, p: Prior) -> Tensor<2> {
+        match (self.input, p.var) {
+            (Input::Phi, _) => p.phi,
+            (Input::PhiLatent, _) => Tensor::cat(vec![p.phi, p.z], 1),
+            (Input::PhiMoments, Some(var)) => Tensor::cat(vec![p.phi, p.z, var], 1),
             (Input::PhiMoments, None) => {
                 unreachable!("FeatureMap::with_learned refuses a categorical latent")
             }
+            (Input::PhiStateAction, _) => Tensor::cat(vec![p.phi, p.x], 1),
         }
     }
 
@@ -347,15 +374,16 @@ impl FeatureMap {
             let rows = chunk.min(n - start);
             let obs = data.obs[start * od..(start + rows) * od].to_vec();
             let act = data.action[start * ad..(start + rows) * ad].to_vec();
-            let (phi, r_hat, z, var) = self.phi_latent(
+            let p = self.prior(
                 elbo::matrix(obs, rows, od, &self.device),
                 elbo::matrix(act, rows, ad, &self.device),
                 None,
             );
             let read = |t: Tensor<2>| crate::model::net::read(t.detach());
-            out.b.extend(read(FeatureMap::penalty(self, phi.clone()))?);
-            out.x.extend(read(self.input(phi, z, var))?);
-            out.r_hat.extend(read(r_hat)?);
+            out.b
+                .extend(read(FeatureMap::penalty(self, p.phi.clone()))?);
+            out.r_hat.extend(read(p.r_hat.clone())?);
+            out.x.extend(read(self.input(p))?);
         }
         Ok(out)
     }
@@ -371,8 +399,8 @@ pub struct Encoded {
 }
 
 impl super::sac::CriticInput for FeatureMap {
-    /// φ, [φ, z̄] with the latent input or [φ, μ, σ²] for learned
-    /// features, and r̂.
+    /// φ, [φ, z̄] with the latent input, [φ, μ, σ²] for learned features
+    /// or [φ, x] with (s, a), and r̂.
     fn encode(
         &self,
         obs: Tensor<2>,
@@ -380,8 +408,9 @@ impl super::sac::CriticInput for FeatureMap {
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> (Tensor<2>, Tensor<2>) {
         let noise = self.noise(obs.dims()[0], rng);
-        let (phi, r_hat, z, var) = self.phi_latent(obs, act, noise);
-        (self.input(phi, z, var), r_hat)
+        let p = self.prior(obs, act, noise);
+        let r_hat = p.r_hat.clone();
+        (self.input(p), r_hat)
     }
 
     /// b of the input's φ (its first m columns).

@@ -515,6 +515,7 @@ fn feature_map(
 ) -> Result<FeatureMap> {
     FeatureMap::new(model, penalty, device)?
         .with_latent(config.critic_latent)
+        .with_state_action(config.critic_state_action)
         .with_learned(config.learn_features)
 }
 

@@ -211,6 +211,55 @@ fn the_latent_critic_input_is_phi_then_the_prior_mean() {
     }
 }
 
+/// With `critic_state_action` the critics' input is [φ, x], x = (s, a)
+/// normalised by the model's normaliser, and b still φ's.
+#[test]
+fn the_state_action_critic_input_is_phi_then_the_normalised_pair() {
+    use super::sac::CriticInput;
+    let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
+    let d = cpu();
+    let plain = FeatureMap::new(&model, &penalty, &d).unwrap();
+    let with = FeatureMap::new(&model, &penalty, &d)
+        .unwrap()
+        .with_state_action(true);
+    let (n, od, ad, m) = (30, data.obs_dim, data.act_dim, plain.dim());
+    let w = m + od + ad;
+    assert_eq!(with.critic_dim(), w);
+    let (obs, act) = (&data.obs[..n * od], &data.action[..n * ad]);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let (x, _) = with.encode(
+        matrix(obs.to_vec(), n, od, &d),
+        matrix(act.to_vec(), n, ad, &d),
+        &mut rng,
+    );
+    let (phi, _) = plain.phi(
+        matrix(obs.to_vec(), n, od, &d),
+        matrix(act.to_vec(), n, ad, &d),
+        None,
+    );
+    let b = read(plain.penalty(phi.clone())).unwrap();
+    assert_eq!(b, read(CriticInput::penalty(&with, x.clone())).unwrap());
+    let (phi, x) = (read(phi).unwrap(), read(x).unwrap());
+    let s = model.normaliser();
+    let (mean, std): (Vec<f32>, Vec<f32>) = (
+        s.obs_mean.iter().chain(&s.act_mean).copied().collect(),
+        s.obs_std.iter().chain(&s.act_std).copied().collect(),
+    );
+    for i in 0..n {
+        assert_eq!(x[i * w..i * w + m], phi[i * m..(i + 1) * m]);
+        let raw = obs[i * od..(i + 1) * od]
+            .iter()
+            .chain(&act[i * ad..(i + 1) * ad]);
+        for (j, v) in raw.enumerate() {
+            let (g, want) = (x[i * w + m + j], (v - mean[j]) / std[j]);
+            assert!(
+                (g - want).abs() <= 1e-6 * want.abs().max(1.0),
+                "x[{i}, {j}]: {g} vs {want}"
+            );
+        }
+    }
+}
+
 /// With `learn_features` the critics' input is [φ, μ, σ²] and b still φ's;
 /// critics that start from the penalty's ω and b give the Q of the critics
 /// on the fixed φ with the same other weights (float32 rounding apart).
@@ -497,7 +546,7 @@ fn a_batch_draws_the_encodings_of_its_rows() {
 
 /// The dataset rows' φ, r̂ and b computed once give the policy, and every
 /// logged number, of encoding them in every batch, bit for bit: each
-/// critic input (φ; [φ, z̄]; [φ, μ, σ²]) and both latents, with a batch
+/// critic input (φ; [φ, z̄]; [φ, μ, σ²]; [φ, x]) and both latents, with a batch
 /// size that leaves a short last chunk (800 rows, 48 a batch).
 #[test]
 fn encoding_the_rows_once_changes_no_bit() {
@@ -510,16 +559,24 @@ fn encoding_the_rows_once_changes_no_bit() {
             lvrep: Some((&model, &penalty)),
         };
         let gaussian = kind == LatentKind::Gaussian;
-        for (critic_latent, learn_features) in [(false, false), (true, false), (false, gaussian)] {
+        for (critic_latent, critic_state_action, learn_features) in [
+            (false, false, false),
+            (true, false, false),
+            (false, true, false),
+            (false, false, gaussian),
+        ] {
             let config = TrainConfig {
                 batch_size: 48,
                 critic_latent,
+                critic_state_action,
                 learn_features,
                 ..tiny_config(Algo::LvrepSac, Pessimism::PenalisedBootstrap, 5)
             };
             let run = |max| train_with(&inputs, &config, &NoProgress, max).unwrap();
             let (once, per_batch) = (run(ENCODE_ONCE_MAX), run(0));
-            let what = format!("{kind:?} latent {critic_latent} learned {learn_features}");
+            let what = format!(
+                "{kind:?} latent {critic_latent} (s, a) {critic_state_action} learned {learn_features}"
+            );
             assert_eq!(bits(&once.last), bits(&per_batch.last), "{what}");
             let logged = |o: &TrainOutput| {
                 o.curve
