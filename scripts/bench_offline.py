@@ -46,7 +46,8 @@ KL term weighted 0.01 and critics that learn their random features
 held near 0 and `bc_weight` 1.0. `lvrep+td3bc+lf`: the pair's model, penalty
 and learned features under `lvrep-td3bc`'s settings (below). `lvrep+td3bc+sa`:
 the pair's model and penalty under the same settings, the critic on [φ, s, a]
-(`critic_state_action`). `sac+bc`: lvrep's SAC with the same
+(`critic_state_action`); `lvrep+td3bc+sa+p0` the same with β = 0
+(`penalty_weight`), its ablation. `sac+bc`: lvrep's SAC with the same
 actor loss but the critic on (s, a) (`train` with `algo = "sac"`), the
 control for what the critic on φ changes. `sac+bc1+t0`: the same control for
 `lvrep+bc1+lf+t0` (its actor's settings, the critic on (s, a)). `lvrep-td3bc`:
@@ -329,6 +330,9 @@ LVREP_PIPELINES = {
     # [φ, s, a] (not the paper's critic): what the penalty adds to a critic
     # whose basis holds (s, a).
     "lvrep+td3bc+sa": PAIR.replace("{train}", "bc_weight = 0.4\ncritic_state_action = true\n" + T0 + TD3),
+    # Its ablation: the same with the penalty's weight β at 0 (φ still in
+    # the critics' input, b in neither targets nor actor).
+    "lvrep+td3bc+sa+p0": PAIR.replace("{train}", "bc_weight = 0.4\ncritic_state_action = true\npenalty_weight = 0.0\n" + T0 + TD3),
     "lvrep-bc": train_only('algo = "bc"\n'),
     # The control for φ: `lvrep+bc`'s actor loss and SAC, the critic on
     # (s, a) instead of φ.
@@ -425,16 +429,20 @@ def table(a):
             ratios.append(f"{ds}: " + ", ".join(
                 f"{al} {wall[al] / min(peers_wall):.1f}×" for al in lv_rep))
     # The average over every dataset where an algorithm has runs on all of
-    # them, and, when some lack datasets, over the datasets all of them have.
-    # A large version repeats its small dataset: it is left out of both.
+    # them, and, when some lack datasets, over the datasets every d3rlpy
+    # peer has (an algorithm without one of them gets "–"), so that a probe
+    # run on a few datasets does not shrink it. A large version repeats its
+    # small dataset: it is left out of both.
     small = [ds for ds in sorted(rows) if large_of(ds) is None]
     md.append("| average | | " + " | ".join(
         f"{np.mean([per_algo[al][ds] for ds in small]):.1f}"
         if all(ds in per_algo[al] for ds in small) else "–" for al in algos) + " |")
-    common = [ds for ds in small if all(ds in per_algo[al] for al in algos)]
+    peers = [al for al in algos if al not in LVREP_PIPELINES] or algos
+    common = [ds for ds in small if all(ds in per_algo[al] for al in peers)]
     if common and len(common) < len(small):
         md.append(f"| average of {', '.join(common)} | | " + " | ".join(
-            f"{np.mean([per_algo[al][ds] for ds in common]):.1f}" for al in algos) + " |")
+            f"{np.mean([per_algo[al][ds] for ds in common]):.1f}"
+            if all(ds in per_algo[al] for ds in common) else "–" for al in algos) + " |")
     if len(small) < len(rows):
         md += ["", "The averages leave out the large versions (`-large`), which repeat a dataset above at ten times its size."]
     if ratios:
