@@ -167,6 +167,18 @@ fn features_match_the_penalty_module_categorical() {
     features_match_the_penalty_module(LatentKind::Categorical);
 }
 
+/// The critics' input and r̂ that `f` gives the first `n` rows of `data`.
+fn encode_first_rows(f: &FeatureMap, data: &Transitions, n: usize) -> (Tensor<2>, Tensor<2>) {
+    use super::sac::CriticInput;
+    let (od, ad) = (data.obs_dim, data.act_dim);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    f.encode(
+        matrix(data.obs[..n * od].to_vec(), n, od, f.device()),
+        matrix(data.action[..n * ad].to_vec(), n, ad, f.device()),
+        &mut rng,
+    )
+}
+
 /// With `critic_latent` the critics' input is [φ, μ] (μ the prior's mean,
 /// as the model computes it) and b still φ's: the same as without.
 #[test]
@@ -182,14 +194,7 @@ fn the_latent_critic_input_is_phi_then_the_prior_mean() {
     let dz = model.z_dim();
     assert_eq!((plain.critic_dim(), with.critic_dim()), (m, m + dz));
     let (obs, act) = (&data.obs[..n * od], &data.action[..n * ad]);
-    let input = |f: &FeatureMap| {
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
-        f.encode(
-            matrix(obs.to_vec(), n, od, &d),
-            matrix(act.to_vec(), n, ad, &d),
-            &mut rng,
-        )
-    };
+    let input = |f: &FeatureMap| encode_first_rows(f, &data, n);
     let ((x0, r0), (x1, r1)) = (input(&plain), input(&with));
     assert_eq!(x1.dims(), [n, m + dz]);
     assert_eq!(read(r0).unwrap(), read(r1).unwrap());
@@ -226,19 +231,14 @@ fn the_state_action_critic_input_is_phi_then_the_normalised_pair() {
     let w = m + od + ad;
     assert_eq!(with.critic_dim(), w);
     let (obs, act) = (&data.obs[..n * od], &data.action[..n * ad]);
-    let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let (x, _) = with.encode(
-        matrix(obs.to_vec(), n, od, &d),
-        matrix(act.to_vec(), n, ad, &d),
-        &mut rng,
+    let ((phi, _), (x, _)) = (
+        encode_first_rows(&plain, &data, n),
+        encode_first_rows(&with, &data, n),
     );
-    let (phi, _) = plain.phi(
-        matrix(obs.to_vec(), n, od, &d),
-        matrix(act.to_vec(), n, ad, &d),
-        None,
+    assert_eq!(
+        read(plain.penalty(phi.clone())).unwrap(),
+        read(CriticInput::penalty(&with, x.clone())).unwrap()
     );
-    let b = read(plain.penalty(phi.clone())).unwrap();
-    assert_eq!(b, read(CriticInput::penalty(&with, x.clone())).unwrap());
     let (phi, x) = (read(phi).unwrap(), read(x).unwrap());
     let s = model.normaliser();
     let (mean, std): (Vec<f32>, Vec<f32>) = (
