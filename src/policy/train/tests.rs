@@ -179,17 +179,25 @@ fn encode_first_rows(f: &FeatureMap, data: &Transitions, n: usize) -> (Tensor<2>
     )
 }
 
+/// A fitted Gaussian model (closed-form features), its penalty and data,
+/// and two feature maps of them: the plain one (φ) and the one `with`
+/// makes of it.
+fn two_maps(
+    with: impl FnOnce(FeatureMap) -> FeatureMap,
+) -> (LatentModel, Penalty, Transitions, FeatureMap, FeatureMap) {
+    let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
+    let d = cpu();
+    let plain = FeatureMap::new(&model, &penalty, &d).unwrap();
+    let other = with(FeatureMap::new(&model, &penalty, &d).unwrap());
+    (model, penalty, data, plain, other)
+}
+
 /// With `critic_latent` the critics' input is [φ, μ] (μ the prior's mean,
 /// as the model computes it) and b still φ's: the same as without.
 #[test]
 fn the_latent_critic_input_is_phi_then_the_prior_mean() {
     use super::sac::CriticInput;
-    let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
-    let d = cpu();
-    let plain = FeatureMap::new(&model, &penalty, &d).unwrap();
-    let with = FeatureMap::new(&model, &penalty, &d)
-        .unwrap()
-        .with_latent(true);
+    let (model, _, data, plain, with) = two_maps(|f| f.with_latent(true));
     let (n, od, ad, m) = (30, data.obs_dim, data.act_dim, plain.dim());
     let dz = model.z_dim();
     assert_eq!((plain.critic_dim(), with.critic_dim()), (m, m + dz));
@@ -221,12 +229,7 @@ fn the_latent_critic_input_is_phi_then_the_prior_mean() {
 #[test]
 fn the_state_action_critic_input_is_phi_then_the_normalised_pair() {
     use super::sac::CriticInput;
-    let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
-    let d = cpu();
-    let plain = FeatureMap::new(&model, &penalty, &d).unwrap();
-    let with = FeatureMap::new(&model, &penalty, &d)
-        .unwrap()
-        .with_state_action(true);
+    let (model, _, data, plain, with) = two_maps(|f| f.with_state_action(true));
     let (n, od, ad, m) = (30, data.obs_dim, data.act_dim, plain.dim());
     let w = m + od + ad;
     assert_eq!(with.critic_dim(), w);
@@ -240,18 +243,14 @@ fn the_state_action_critic_input_is_phi_then_the_normalised_pair() {
         read(CriticInput::penalty(&with, x.clone())).unwrap()
     );
     let (phi, x) = (read(phi).unwrap(), read(x).unwrap());
-    let s = model.normaliser();
-    let (mean, std): (Vec<f32>, Vec<f32>) = (
-        s.obs_mean.iter().chain(&s.act_mean).copied().collect(),
-        s.obs_std.iter().chain(&s.act_std).copied().collect(),
-    );
+    let mut pair = Vec::with_capacity(od + ad);
     for i in 0..n {
         assert_eq!(x[i * w..i * w + m], phi[i * m..(i + 1) * m]);
-        let raw = obs[i * od..(i + 1) * od]
-            .iter()
-            .chain(&act[i * ad..(i + 1) * ad]);
-        for (j, v) in raw.enumerate() {
-            let (g, want) = (x[i * w + m + j], (v - mean[j]) / std[j]);
+        pair.clear();
+        let (s, a) = (&obs[i * od..(i + 1) * od], &act[i * ad..(i + 1) * ad]);
+        model.normaliser().push_obs_act(s, a, &mut pair);
+        for (j, &want) in pair.iter().enumerate() {
+            let g = x[i * w + m + j];
             assert!(
                 (g - want).abs() <= 1e-6 * want.abs().max(1.0),
                 "x[{i}, {j}]: {g} vs {want}"
@@ -266,23 +265,12 @@ fn the_state_action_critic_input_is_phi_then_the_normalised_pair() {
 #[test]
 fn learned_features_start_as_the_fixed_critics() {
     use super::sac::CriticInput;
-    let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
+    let (model, penalty, data, plain, learned) = two_maps(|f| f.with_learned(true).unwrap());
     let d = cpu();
-    let plain = FeatureMap::new(&model, &penalty, &d).unwrap();
-    let learned = FeatureMap::new(&model, &penalty, &d)
-        .unwrap()
-        .with_learned(true)
-        .unwrap();
     let (n, od, ad, m) = (30, data.obs_dim, data.act_dim, plain.dim());
     let dz = model.z_dim();
     assert_eq!(learned.critic_dim(), m + 2 * dz);
-    let input = |f: &FeatureMap| {
-        f.encode(
-            matrix(data.obs[..n * od].to_vec(), n, od, &d),
-            matrix(data.action[..n * ad].to_vec(), n, ad, &d),
-            &mut ChaCha8Rng::seed_from_u64(1),
-        )
-    };
+    let input = |f: &FeatureMap| encode_first_rows(f, &data, n);
     let ((x0, r0), (x1, r1)) = (input(&plain), input(&learned));
     assert_eq!(x1.dims(), [n, m + 2 * dz]);
     assert_eq!(
