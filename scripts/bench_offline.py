@@ -29,7 +29,10 @@ afresh. The report,
 reports/benchmarks/offline.md, gives the D4RL normalised score (mean ± std
 over seeds) of the last policy per dataset and algorithm, the average row,
 the wall time per run, each LV-Rep variant's wall time over the fastest
-d3rlpy peer's, and learning curves
+d3rlpy peer's, the same ratio in CPU time (user + system of the run's
+process, `cpu_seconds` in the run file: lvrep's child process, d3rlpy's
+training and evaluation; unlike wall time it hardly depends on what else
+the machine runs), and learning curves
 (reports/benchmarks/curves/<dataset>.svg, matplotlib).
 
 Peer settings: d3rlpy 2.8.1's algorithms with the hyperparameters of its
@@ -62,6 +65,7 @@ import json
 import os
 import pickle
 import random
+import resource
 import shutil
 import subprocess
 import sys
@@ -231,7 +235,7 @@ def run_peer(algo, dataset, seed, a, key):
         terminals=d["terminated"].astype(np.float32), timeouts=d["truncated"].astype(np.float32))
     learner = peers()[algo]().create(device="cpu:0")
     ck = checkpoint_dir(algo, dataset, seed)
-    curve, before, resumed_at = [], 0.0, []
+    curve, before, cpu_before, resumed_at = [], 0.0, 0.0, []
     if resumed := load_checkpoint(ck, key):
         at, state = resumed
         learner.build_with_dataset(mdp)
@@ -244,19 +248,22 @@ def run_peer(algo, dataset, seed, a, key):
         random.setstate(rng["python"])
         curve = state["curve"]
         before = curve[-1]["seconds"]
+        cpu_before = curve[-1].get("cpu_seconds", float("nan"))
         resumed_at = state.get("resumed_at", []) + [curve[-1]["step"]]
         print(f"  resumed at step {curve[-1]['step']} ({at})", flush=True)
     done = curve[-1]["step"] if curve else 0
     start = time.perf_counter() - before
+    cpu_start = time.process_time() - cpu_before
     act = lambda o: learner.predict(np.asarray(o, dtype=np.float32)[None])[0]
     for epoch, _ in learner.fitter(
             mdp, n_steps=a.steps - done, n_steps_per_epoch=a.eval_every, show_progress=False,
             logger_adapter=d3rlpy.logging.NoopAdapterFactory(), save_interval=10**9):
         m, s = evaluate(env_id, act, a.episodes, seed)
         curve.append({"step": done + epoch * a.eval_every, "seconds": time.perf_counter() - start,
+                      "cpu_seconds": time.process_time() - cpu_start,
                       "return_mean": m, "return_std": s, "score": score(env_id, m)})
         save_checkpoint(ck, key, learner, curve, resumed_at)
-    return env_id, curve, time.perf_counter() - start, resumed_at
+    return env_id, curve, time.perf_counter() - start, curve[-1]["cpu_seconds"], resumed_at
 
 
 PIPELINE_HEAD = """
@@ -361,14 +368,14 @@ def run_lvrep(algo, dataset, seed, a):
         p.write_text(LVREP_PIPELINES[algo].format(
             algo=algo, dataset=dataset, seed=seed, parquet=parquet, steps=a.steps,
             eval_every=a.eval_every, episodes=a.episodes))
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), children_cpu()
         # A fresh cache, so the wall time always counts fit and penalty.
         out = subprocess.run([exe, "--json", "--no-progress", "--cache-dir",
                               str(Path(tmp) / "cache"), "run", str(p),
                               "--report-dir", str(Path(tmp) / "report")],
                              capture_output=True, text=True,
                              env={**os.environ, "RAYON_NUM_THREADS": str(a.threads)})
-        wall = time.perf_counter() - start
+        wall, cpu = time.perf_counter() - start, children_cpu() - cpu_start
         if out.returncode != 0:
             sys.exit(f"lvrep failed on {dataset} seed {seed}:\n{out.stderr}")
         stages = [json.loads(l) for l in out.stdout.splitlines() if l.startswith("{")]
@@ -378,7 +385,13 @@ def run_lvrep(algo, dataset, seed, a):
     curve = [{"step": r["step"], "seconds": r["seconds"], "return_mean": r["eval"]["return_mean"],
               "return_std": r["eval"]["return_std"], "score": r["eval"]["normalized_score"]}
              for r in report["curve"] if r.get("eval")]
-    return env_id, curve, wall
+    return env_id, curve, wall, cpu
+
+
+def children_cpu():
+    """User and system CPU seconds of this process's finished children."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def table(a):
@@ -408,8 +421,9 @@ def table(a):
            "|---|---|" + "---|" * len(algos)]
     per_algo = {al: {} for al in algos}  # dataset → mean score
     ratios = []  # each LV-Rep's mean wall time over the fastest d3rlpy peer's, per dataset
+    cpu_ratios = []  # the same in CPU time, where every run of both recorded it
     for ds in sorted(rows):
-        cells, wall = [], {}
+        cells, wall, cpu = [], {}, {}
         for al in algos:
             runs = rows[ds].get(al, [])
             if not runs:
@@ -417,6 +431,8 @@ def table(a):
                 continue
             s = [r["final"]["score"] for r in runs]
             w = wall[al] = np.mean([r["wall_seconds"] for r in runs])
+            if all("cpu_seconds" in r for r in runs):
+                cpu[al] = np.mean([r["cpu_seconds"] for r in runs])
             per_algo[al][ds] = np.mean(s)
             cells.append(f"{np.mean(s):.1f} ± {np.std(s):.1f} [{len(s)}], {w:.0f} s")
         manifest = dataset_file(ds, "manifest.json")
@@ -428,6 +444,12 @@ def table(a):
         if lv_rep and peers_wall:
             ratios.append(f"{ds}: " + ", ".join(
                 f"{al} {wall[al] / min(peers_wall):.1f}×" for al in lv_rep))
+        peers_cpu = {al: c for al, c in cpu.items() if al not in LVREP_PIPELINES}
+        if peers_cpu and (lv_cpu := [al for al in lv_rep if al in cpu]):
+            fastest = min(peers_cpu, key=peers_cpu.get)
+            cpu_ratios.append(f"{ds}: " + ", ".join(
+                f"{al} {cpu[al] / peers_cpu[fastest]:.2f}× ({cpu[al]:.0f} s against {fastest}'s "
+                f"{peers_cpu[fastest]:.0f} s)" for al in lv_cpu))
     # The average over every dataset where an algorithm has runs on all of
     # them, and, when some lack datasets, over the datasets every d3rlpy
     # peer has (an algorithm without one of them gets "–"), so that a probe
@@ -448,6 +470,10 @@ def table(a):
     if ratios:
         md += ["", "Wall time of LV-Rep over the fastest d3rlpy peer's (above 1: LV-Rep is slower): "
                + "; ".join(ratios) + "."]
+    if cpu_ratios:
+        md += ["", "CPU time (user + system, all threads; unlike wall time it barely moves with other "
+               "jobs on the machine) of LV-Rep over the fastest d3rlpy peer's, on the datasets where "
+               "every run of both recorded it: " + "; ".join(cpu_ratios) + "."]
     md += ["", "Learning curves (normalised score of the evaluations during training, mean over seeds):", ""]
     curves = a.results / "curves"
     curves.mkdir(parents=True, exist_ok=True)
@@ -513,13 +539,15 @@ def main():
                     run = {"algo": algo, "dataset": ds, "dataset_sha256": sha, "seed": seed,
                            "settings": settings}
                     if algo in LVREP_PIPELINES:
-                        env_id, curve, wall = run_lvrep(algo, ds, seed, a)
+                        env_id, curve, wall, cpu = run_lvrep(algo, ds, seed, a)
                     else:
-                        env_id, curve, wall, resumed_at = run_peer(
+                        env_id, curve, wall, cpu, resumed_at = run_peer(
                             algo, ds, seed, a, {"settings": settings, "dataset_sha256": sha})
                         if resumed_at:
                             run["resumed_at"] = resumed_at
                     run |= {"env": env_id, "wall_seconds": wall, "final": curve[-1], "curve": curve}
+                    if not np.isnan(cpu):  # NaN: resumed from a checkpoint that did not count it
+                        run["cpu_seconds"] = cpu
                     f.parent.mkdir(parents=True, exist_ok=True)
                     f.write_text(json.dumps(run, indent=1) + "\n")
                     # The run is in its file: a later --rerun starts afresh.
