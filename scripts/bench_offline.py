@@ -31,8 +31,9 @@ over seeds) of the last policy per dataset and algorithm, the average row,
 the wall time per run, each LV-Rep variant's wall time over the fastest
 d3rlpy peer's, the same ratio in CPU time (user + system of the run's
 process, `cpu_seconds` in the run file: lvrep's child process, d3rlpy's
-training and evaluation; unlike wall time it hardly depends on what else
-the machine runs), and learning curves
+training and evaluation; it does not count the time a run waits for a
+core while other jobs run, but the machine's own speed still moves it), and
+learning curves
 (reports/benchmarks/curves/<dataset>.svg, matplotlib).
 
 Peer settings: d3rlpy 2.8.1's algorithms with the hyperparameters of its
@@ -471,9 +472,10 @@ def table(a):
         md += ["", "Wall time of LV-Rep over the fastest d3rlpy peer's (above 1: LV-Rep is slower): "
                + "; ".join(ratios) + "."]
     if cpu_ratios:
-        md += ["", "CPU time (user + system, all threads; unlike wall time it barely moves with other "
-               "jobs on the machine) of LV-Rep over the fastest d3rlpy peer's, on the datasets where "
-               "every run of both recorded it: " + "; ".join(cpu_ratios) + "."]
+        md += ["", "CPU time (user + system, all threads: without the time a run waits for a core, "
+               "though the machine's own speed still moves it) of LV-Rep over the fastest d3rlpy "
+               "peer's, on the datasets where every run of both recorded it: "
+               + "; ".join(cpu_ratios) + "."]
     md += ["", "Learning curves (normalised score of the evaluations during training, mean over seeds):", ""]
     curves = a.results / "curves"
     curves.mkdir(parents=True, exist_ok=True)
