@@ -395,6 +395,13 @@ def children_cpu():
     return r.ru_utime + r.ru_stime
 
 
+def fastest_peer(seconds):
+    """(algorithm, seconds) of the d3rlpy peer with the least of `seconds`
+    (algorithm → mean seconds of its runs), or None without one."""
+    peers = {al: t for al, t in seconds.items() if al not in LVREP_PIPELINES}
+    return min(peers.items(), key=lambda p: p[1]) if peers else None
+
+
 def table(a):
     rows = {}
     report = a.results / "offline.md"
@@ -440,17 +447,16 @@ def table(a):
         behaviour = (f"{json.loads(manifest.read_text())['normalized_score']:.1f}"
                      if manifest.exists() else "–")
         md.append(f"| {ds} | {behaviour} | " + " | ".join(cells) + " |")
-        peers_wall = [w for al, w in wall.items() if al not in LVREP_PIPELINES]
         lv_rep = [al for al in wall if al in LV_REP_VARIANTS]
-        if lv_rep and peers_wall:
+        if lv_rep and (fastest := fastest_peer(wall)):
             ratios.append(f"{ds}: " + ", ".join(
-                f"{al} {wall[al] / min(peers_wall):.1f}×" for al in lv_rep))
-        peers_cpu = {al: c for al, c in cpu.items() if al not in LVREP_PIPELINES}
-        if peers_cpu and (lv_cpu := [al for al in lv_rep if al in cpu]):
-            fastest = min(peers_cpu, key=peers_cpu.get)
+                f"{al} {wall[al] / fastest[1]:.1f}×" for al in lv_rep))
+        lv_cpu = [al for al in lv_rep if al in cpu]
+        if lv_cpu and (fastest := fastest_peer(cpu)):
+            peer, t = fastest
             cpu_ratios.append(f"{ds}: " + ", ".join(
-                f"{al} {cpu[al] / peers_cpu[fastest]:.2f}× ({cpu[al]:.0f} s against {fastest}'s "
-                f"{peers_cpu[fastest]:.0f} s)" for al in lv_cpu))
+                f"{al} {cpu[al] / t:.2f}× ({cpu[al]:.0f} s against {peer}'s {t:.0f} s)"
+                for al in lv_cpu))
     # The average over every dataset where an algorithm has runs on all of
     # them, and, when some lack datasets, over the datasets every d3rlpy
     # peer has (an algorithm without one of them gets "–"), so that a probe
