@@ -51,7 +51,10 @@ held near 0 and `bc_weight` 1.0. `lvrep+td3bc+lf`: the pair's model, penalty
 and learned features under `lvrep-td3bc`'s settings (below). `lvrep+td3bc+sa`:
 the pair's model and penalty under the same settings, the critic on [φ, s, a]
 (`critic_state_action`); `lvrep+td3bc+sa+p0` the same with β = 0
-(`penalty_weight`), its ablation. `sac+bc`: lvrep's SAC with the same
+(`penalty_weight`), its ablation. `lvrep+td3bc+tp`: the pair under the
+same settings, each critic with its own copy of the fitted prior network
+and learned random features, both trained by the critic's loss
+(`tune_prior`). `sac+bc`: lvrep's SAC with the same
 actor loss but the critic on (s, a) (`train` with `algo = "sac"`), the
 control for what the critic on φ changes. `sac+bc1+t0`: the same control for
 `lvrep+bc1+lf+t0` (its actor's settings, the critic on (s, a)). `lvrep-td3bc`:
@@ -341,6 +344,11 @@ LVREP_PIPELINES = {
     # Its ablation: the same with the penalty's weight β at 0 (φ still in
     # the critics' input, b in neither targets nor actor).
     "lvrep+td3bc+sa+p0": PAIR.replace("{train}", "bc_weight = 0.4\ncritic_state_action = true\npenalty_weight = 0.0\n" + T0 + TD3),
+    # The pair under the same settings, each critic with its own copy of
+    # the fitted prior network and learned random features, both trained
+    # by the critic's loss (`tune_prior`): the ELBO's representation
+    # fine-tuned for Q.
+    "lvrep+td3bc+tp": PAIR.replace("{train}", "bc_weight = 0.4\ntune_prior = true\n" + T0 + TD3),
     "lvrep-bc": train_only('algo = "bc"\n'),
     # The control for φ: `lvrep+bc`'s actor loss and SAC, the critic on
     # (s, a) instead of φ.

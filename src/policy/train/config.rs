@@ -109,6 +109,14 @@ pub struct TrainConfig {
     /// φ's φᵀΣ⁻¹φ. Needs a Gaussian latent; not with `critic_latent`.
     /// Default false (the paper's fixed features).
     pub learn_features: bool,
+    /// `lvrep_sac`: `learn_features`, and each critic also holds its own
+    /// copy of the fitted model's prior network p(z|s,a), so that the
+    /// critic's loss trains the μ and σ² its features are computed from:
+    /// the representation starts as the ELBO's and is then fine-tuned for
+    /// Q (not the paper's critic, whose φ stays the fitted model's). b stays
+    /// the fixed φ's φᵀΣ⁻¹φ. Needs a Gaussian latent; not with the other
+    /// critic inputs. Default false.
+    pub tune_prior: bool,
     /// `model_rollouts`: steps of each rollout. Default 5.
     pub rollout_horizon: usize,
     /// `model_rollouts`: dataset states each rollout round starts from.
@@ -168,6 +176,7 @@ impl Default for TrainConfig {
             critic_latent: false,
             critic_state_action: false,
             learn_features: false,
+            tune_prior: false,
             rollout_horizon: 5,
             rollout_batch: 1000,
             rollout_every: 250,
@@ -269,6 +278,7 @@ impl TrainConfig {
             ("critic_latent", self.critic_latent),
             ("critic_state_action", self.critic_state_action),
             ("learn_features", self.learn_features),
+            ("tune_prior", self.tune_prior),
         ];
         for (name, on) in inputs {
             if on && self.algo != Algo::LvrepSac {
@@ -277,7 +287,7 @@ impl TrainConfig {
         }
         if inputs.iter().filter(|(_, on)| *on).count() > 1 {
             return bad(
-                "`critic_latent`, `critic_state_action` and `learn_features` are three critic inputs: pick one".into(),
+                "`critic_latent`, `critic_state_action`, `learn_features` and `tune_prior` are four critic inputs: pick one".into(),
             );
         }
         Ok(())
@@ -291,17 +301,19 @@ mod tests {
     /// A field that only one algorithm reads is an error with another.
     #[test]
     fn critic_inputs_need_lvrep_sac() {
-        let with = |algo, [latent, sa, learned]: [bool; 3]| TrainConfig {
+        let with = |algo, [latent, sa, learned, tuned]: [bool; 4]| TrainConfig {
             algo,
             critic_latent: latent,
             critic_state_action: sa,
             learn_features: learned,
+            tune_prior: tuned,
             ..Default::default()
         };
         for (on, name) in [
-            ([true, false, false], "critic_latent"),
-            ([false, true, false], "critic_state_action"),
-            ([false, false, true], "learn_features"),
+            ([true, false, false, false], "critic_latent"),
+            ([false, true, false, false], "critic_state_action"),
+            ([false, false, true, false], "learn_features"),
+            ([false, false, false, true], "tune_prior"),
         ] {
             assert!(with(Algo::LvrepSac, on).validate().is_ok());
             for algo in [Algo::Bc, Algo::Sac] {
@@ -310,9 +322,11 @@ mod tests {
             }
         }
         for two in [
-            [true, true, false],
-            [true, false, true],
-            [false, true, true],
+            [true, true, false, false],
+            [true, false, true, false],
+            [false, true, true, false],
+            [false, false, true, true],
+            [false, true, false, true],
         ] {
             let e = with(Algo::LvrepSac, two)
                 .validate()

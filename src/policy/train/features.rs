@@ -220,6 +220,19 @@ impl FeatureMap {
         Ok(self)
     }
 
+    /// Whether the critics hold their own prior networks (`train`'s
+    /// `tune_prior`): their input is then [φ, x] as with
+    /// [`FeatureMap::with_state_action`], x the prior's input. A Gaussian
+    /// latent only; b is still computed from the fixed φ.
+    pub fn with_tuned_prior(self, on: bool) -> Result<Self> {
+        if on && self.rff.is_none() {
+            return Err(Error::Inputs(
+                "`tune_prior` needs a Gaussian latent (random features to learn)".into(),
+            ));
+        }
+        Ok(self.with_state_action(on))
+    }
+
     /// Whether the critics learn their random features
     /// ([`FeatureMap::with_learned`]).
     pub fn learned(&self) -> bool {

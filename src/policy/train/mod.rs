@@ -36,7 +36,7 @@ use serde::{Deserialize, Serialize};
 
 pub use config::{Algo, Pessimism, TrainConfig};
 use features::{Encoded, FeatureMap};
-use nets::{ActorNet, Critics};
+use nets::{ActorNet, Critics, TunedPrior};
 use sac::Sac;
 
 use crate::dataset::{DatasetMeta, Transitions};
@@ -516,7 +516,8 @@ fn feature_map(
     FeatureMap::new(model, penalty, device)?
         .with_latent(config.critic_latent)
         .with_state_action(config.critic_state_action)
-        .with_learned(config.learn_features)
+        .with_learned(config.learn_features)?
+        .with_tuned_prior(config.tune_prior)
 }
 
 /// Trains a policy on `inputs` by `config`. The networks train on one
@@ -889,8 +890,18 @@ impl Trainer<'_> {
         let c = self.config;
         let ad = self.real.act_dim;
         let mut critic_rng = rng(c.seed, stream::CRITIC_INIT);
-        let learned = penalty.rff.as_ref().filter(|_| c.learn_features);
+        let learned = penalty
+            .rff
+            .as_ref()
+            .filter(|_| c.learn_features || c.tune_prior);
         let critics = match learned {
+            Some((_, p)) if c.tune_prior => Critics::on_tuned_prior(
+                &features::learned_start(p, &self.device),
+                &TunedPrior::of(model, &self.device),
+                &c.critic_hidden,
+                &mut critic_rng,
+                &self.device,
+            ),
             Some((_, p)) => Critics::on_learned_features(
                 &features::learned_start(p, &self.device),
                 &c.critic_hidden,

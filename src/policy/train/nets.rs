@@ -123,7 +123,10 @@ pub struct LinearTerms {
 /// with learned random features reads [φ, μ, σ²] and puts its own
 /// φ_θ = √(2/m) exp(−½ σ²(ω⊙ω)ᵀ) ⊙ cos(μωᵀ + b) in φ's place: the same
 /// closed form as φ (E cos(ωᵀz + b) for z ~ N(μ, diag σ²)), with ω and b
-/// trained by the critic's loss.
+/// trained by the critic's loss. A critic with its own prior network
+/// (`tune_prior`) reads [φ, x], x = (s, a) normalised as the model's
+/// input, and computes μ and σ² from x itself, so that the critic's loss
+/// trains the prior too.
 #[derive(Module, Debug)]
 pub struct QNet {
     /// ω and b of learned random features (weight ωᵀ `[d_z, m]`, bias b).
@@ -131,6 +134,55 @@ pub struct QNet {
     pub terms: Option<LinearTerms>,
     /// x → hidden… → 1.
     pub mlp: Mlp,
+    /// The critic's copy of the model's prior network (`tune_prior`).
+    pub prior: Option<TunedPrior>,
+}
+
+/// A copy of the latent model's prior network p(z|s,a) inside a critic
+/// (`train`'s `tune_prior`): (s, a) normalised → [μ, log σ], log σ clamped
+/// to the model's bounds as [`crate::model::elbo::Latent::from_head`] does.
+#[derive(Module, Debug)]
+pub struct TunedPrior {
+    pub net: Mlp,
+    pub log_std_min: f64,
+    pub log_std_max: f64,
+}
+
+impl TunedPrior {
+    /// The model's prior network on `device`, trainable (the loaded model
+    /// is a validation snapshot, without autodiff).
+    pub fn of(model: &crate::model::LatentModel, device: &Device) -> Self {
+        let c = model.config();
+        TunedPrior {
+            net: model.networks().prior.clone().to_device(device).train(),
+            log_std_min: c.log_std_min,
+            log_std_max: c.log_std_max,
+        }
+    }
+
+    /// (μ, σ²), `[B, d_z]` each, of x `[B, obs_dim + act_dim]`.
+    fn moments(&self, x: Tensor<2>, dz: usize) -> (Tensor<2>, Tensor<2>) {
+        let head = self.net.forward(x, false);
+        let log_std = head
+            .clone()
+            .narrow(1, dz, dz)
+            .clamp(self.log_std_min, self.log_std_max);
+        (head.narrow(1, 0, dz), (log_std * 2.0).exp())
+    }
+}
+
+/// `m`'s layers with parameters of their own (new ids, for the optimiser).
+fn copy_mlp(m: &Mlp) -> Mlp {
+    Mlp {
+        layers: m.layers.iter().map(copy_linear).collect(),
+    }
+}
+
+fn copy_linear(l: &Linear) -> Linear {
+    Linear {
+        weight: Param::from_tensor(l.weight.val()),
+        bias: l.bias.as_ref().map(|b| Param::from_tensor(b.val())),
+    }
 }
 
 impl QNet {
@@ -147,15 +199,23 @@ impl QNet {
             rff: None,
             terms,
             mlp: net::mlp(rng, &net::widths(m, hidden, Some(1)), device),
+            prior: None,
         }
     }
 
-    /// Q `[B, 1]` from x `[B, m]` (`[B, m + 2 d_z]` with learned features)
-    /// and r̂ `[B, 1]` (unused without the linear terms).
+    /// Q `[B, 1]` from x `[B, m]` (`[B, m + 2 d_z]` with learned features,
+    /// `[B, m + obs_dim + act_dim]` with a prior of its own) and r̂ `[B, 1]`
+    /// (unused without the linear terms).
     pub fn forward(&self, x: Tensor<2>, r_hat: Tensor<2>) -> Tensor<2> {
-        let x = match &self.rff {
-            Some(l) => learned_features(l, x),
-            None => x,
+        let x = match (&self.rff, &self.prior) {
+            (Some(l), Some(p)) => {
+                let [dz, m] = l.weight.dims();
+                let sa = x.clone().narrow(1, m, x.dims()[1] - m);
+                let (mu, var) = p.moments(sa, dz);
+                rff_of_moments(l, mu, var)
+            }
+            (Some(l), None) => learned_features(l, x),
+            (None, _) => x,
         };
         match &self.terms {
             Some(t) => {
@@ -171,6 +231,12 @@ pub(super) fn learned_features(l: &Linear, x: Tensor<2>) -> Tensor<2> {
     let [dz, m] = l.weight.dims();
     let mu = x.clone().narrow(1, m, dz);
     let var = x.narrow(1, m + dz, dz);
+    rff_of_moments(l, mu, var)
+}
+
+/// φ_θ `[B, m]` of μ and σ² `[B, d_z]` each.
+fn rff_of_moments(l: &Linear, mu: Tensor<2>, var: Tensor<2>) -> Tensor<2> {
+    let m = l.weight.dims()[1];
     let damping = (var.matmul(l.weight.val().square()) * -0.5).exp();
     damping * l.forward(mu).cos() * (2.0 / m as f64).sqrt()
 }
@@ -203,17 +269,37 @@ impl Critics {
     ) -> Self {
         let m = start.weight.dims()[1];
         // Fresh parameters (their own ids, for the optimiser) per critic.
-        let copy = |p: &Param<Tensor<1>>| Param::from_tensor(p.val());
         let q = |rng: &mut _| QNet {
-            rff: Some(Linear {
-                weight: Param::from_tensor(start.weight.val()),
-                bias: start.bias.as_ref().map(copy),
-            }),
+            rff: Some(copy_linear(start)),
             ..QNet::init(m, hidden, true, rng, device)
         };
         Critics {
             q1: q(rng),
             q2: q(rng),
+        }
+    }
+
+    /// [`Critics::on_learned_features`] that also hold a copy each of the
+    /// model's prior network ([`TunedPrior`]), so that at the start they
+    /// equal those critics and the critic's loss then trains the prior.
+    pub fn on_tuned_prior(
+        start: &Linear,
+        prior: &TunedPrior,
+        hidden: &[usize],
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        let own = |q: QNet| QNet {
+            prior: Some(TunedPrior {
+                net: copy_mlp(&prior.net),
+                ..prior.clone()
+            }),
+            ..q
+        };
+        let c = Critics::on_learned_features(start, hidden, rng, device);
+        Critics {
+            q1: own(c.q1),
+            q2: own(c.q2),
         }
     }
 
@@ -259,6 +345,13 @@ impl Critics {
                 _ => None,
             },
             mlp: lerp_mlp(t.mlp, &o.mlp, tau),
+            prior: match (t.prior, &o.prior) {
+                (Some(t), Some(o)) => Some(TunedPrior {
+                    net: lerp_mlp(t.net, &o.net, tau),
+                    ..t
+                }),
+                _ => None,
+            },
         };
         Critics {
             q1: q(self.q1, &online.q1),

@@ -307,6 +307,52 @@ fn learned_features_start_as_the_fixed_critics() {
     );
 }
 
+/// With `tune_prior` the critics' input is [φ, x] (as with
+/// `critic_state_action`) and b still φ's; critics holding copies of the
+/// model's prior give, at the start, the Q of the critics with learned
+/// features on the model's μ and σ² (float32 rounding apart); each has a
+/// prior of its own, and the critic's loss reaches it.
+#[test]
+fn tuned_prior_critics_start_as_the_learned_feature_critics() {
+    use super::sac::CriticInput;
+    let (model, penalty, data, plain, tuned) = two_maps(|f| f.with_tuned_prior(true).unwrap());
+    let d = cpu().autodiff();
+    let (n, od, ad, m) = (30, data.obs_dim, data.act_dim, plain.dim());
+    assert_eq!(tuned.critic_dim(), m + od + ad);
+    let learned = FeatureMap::new(&model, &penalty, &cpu())
+        .unwrap()
+        .with_learned(true)
+        .unwrap();
+    let input = |f: &FeatureMap| encode_first_rows(f, &data, n);
+    let ((x0, _), (x1, r1), (x2, r2)) = (input(&plain), input(&learned), input(&tuned));
+    assert_eq!(
+        read(plain.penalty(x0)).unwrap(),
+        read(CriticInput::penalty(&tuned, x2.clone())).unwrap()
+    );
+    assert_eq!(read(r1.clone()).unwrap(), read(r2.clone()).unwrap());
+    let start = super::features::learned_start(&penalty.rff.as_ref().unwrap().1, &d);
+    let rng = || ChaCha8Rng::seed_from_u64(5);
+    let own = Critics::on_learned_features(&start, &[8], &mut rng(), &d);
+    let prior = super::nets::TunedPrior::of(&model, &d);
+    let with_prior = Critics::on_tuned_prior(&start, &prior, &[8], &mut rng(), &d);
+    let on = |x: Tensor<2>| x.to_device(&d);
+    let (a1, a2) = own.forward(on(x1), on(r1));
+    let (b1, b2) = with_prior.forward(on(x2), on(r2));
+    for (a, b) in [(a1, b1.clone()), (a2, b2)] {
+        for (x, y) in read(a).unwrap().iter().zip(read(b).unwrap()) {
+            assert!((x - y).abs() <= 1e-4 * x.abs().max(1.0), "{x} vs {y}");
+        }
+    }
+    let (p1, p2) = (
+        with_prior.q1.prior.as_ref().unwrap(),
+        with_prior.q2.prior.as_ref().unwrap(),
+    );
+    assert_ne!(p1.net.layers[0].weight.id, p2.net.layers[0].weight.id);
+    let grads = b1.sum().backward();
+    let g = read(p1.net.layers[0].weight.grad(&grads).unwrap()).unwrap();
+    assert!(g.iter().all(|x| x.is_finite()) && g.iter().any(|x| *x != 0.0));
+}
+
 /// φ_θ = √(2/m) exp(−½ Σⱼ ωᵢⱼ² σⱼ²) cos(Σⱼ ωᵢⱼ μⱼ + bᵢ) for any ω and b,
 /// against the sum written out in f64; and the critic's loss reaches ω.
 #[test]
