@@ -307,6 +307,21 @@ fn learned_features_start_as_the_fixed_critics() {
     );
 }
 
+/// Learned features and a tuned prior need random features of a Gaussian
+/// latent: a categorical model's map refuses both, naming the field.
+#[test]
+fn learned_inputs_need_a_gaussian_latent() {
+    let (model, penalty, _) = fitted(LatentKind::Categorical, FeatureMode::ClosedForm);
+    let map = || FeatureMap::new(&model, &penalty, &cpu()).unwrap();
+    for (got, name) in [
+        (map().with_learned(true).err(), "learn_features"),
+        (map().with_tuned_prior(true).err(), "tune_prior"),
+    ] {
+        let e = got.expect("refused").to_string();
+        assert!(e.contains(name) && e.contains("Gaussian"), "{e}");
+    }
+}
+
 /// With `tune_prior` the critics' input is [φ, x] (as with
 /// `critic_state_action`) and b still φ's; critics holding copies of the
 /// model's prior give, at the start, the Q of the critics with learned
