@@ -210,14 +210,21 @@ impl FeatureMap {
     /// computed from the fixed φ.
     pub fn with_learned(mut self, on: bool) -> Result<Self> {
         if on {
-            if self.rff.is_none() {
-                return Err(Error::Inputs(
-                    "`learn_features` needs a Gaussian latent (random features to learn)".into(),
-                ));
-            }
+            self.random_features_for("learn_features")?;
             self.input = Input::PhiMoments;
         }
         Ok(self)
+    }
+
+    /// Refuses `field` (a critic input that learns random features) when
+    /// the model has none to learn (a categorical latent).
+    fn random_features_for(&self, field: &str) -> Result<()> {
+        match self.rff {
+            Some(_) => Ok(()),
+            None => Err(Error::Inputs(format!(
+                "`{field}` needs a Gaussian latent (random features to learn)"
+            ))),
+        }
     }
 
     /// Whether the critics hold their own prior networks (`train`'s
@@ -225,10 +232,8 @@ impl FeatureMap {
     /// [`FeatureMap::with_state_action`], x the prior's input. A Gaussian
     /// latent only; b is still computed from the fixed φ.
     pub fn with_tuned_prior(self, on: bool) -> Result<Self> {
-        if on && self.rff.is_none() {
-            return Err(Error::Inputs(
-                "`tune_prior` needs a Gaussian latent (random features to learn)".into(),
-            ));
+        if on {
+            self.random_features_for("tune_prior")?;
         }
         Ok(self.with_state_action(on))
     }

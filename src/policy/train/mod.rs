@@ -895,19 +895,26 @@ impl Trainer<'_> {
             .as_ref()
             .filter(|_| c.learn_features || c.tune_prior);
         let critics = match learned {
-            Some((_, p)) if c.tune_prior => Critics::on_tuned_prior(
-                &features::learned_start(p, &self.device),
-                &TunedPrior::of(model, &self.device),
-                &c.critic_hidden,
-                &mut critic_rng,
-                &self.device,
-            ),
-            Some((_, p)) => Critics::on_learned_features(
-                &features::learned_start(p, &self.device),
-                &c.critic_hidden,
-                &mut critic_rng,
-                &self.device,
-            ),
+            Some((_, p)) => {
+                let start = features::learned_start(p, &self.device);
+                if c.tune_prior {
+                    let prior = TunedPrior::of(model, &self.device);
+                    Critics::on_tuned_prior(
+                        &start,
+                        &prior,
+                        &c.critic_hidden,
+                        &mut critic_rng,
+                        &self.device,
+                    )
+                } else {
+                    Critics::on_learned_features(
+                        &start,
+                        &c.critic_hidden,
+                        &mut critic_rng,
+                        &self.device,
+                    )
+                }
+            }
             None => Critics::on_features(
                 f.critic_dim(),
                 &c.critic_hidden,

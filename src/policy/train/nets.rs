@@ -15,6 +15,7 @@ use burn::tensor::activation::softplus;
 use burn::tensor::{Device, Tensor};
 use rand::Rng;
 
+use crate::model::elbo::Latent;
 use crate::model::net::{self, Mlp, Named};
 use crate::policy::actor::{LOG_STD_MAX, LOG_STD_MIN};
 use crate::policy::format::{self, Tensors};
@@ -139,35 +140,34 @@ pub struct QNet {
 }
 
 /// A copy of the latent model's prior network p(z|s,a) inside a critic
-/// (`train`'s `tune_prior`): (s, a) normalised → [μ, log σ], log σ clamped
-/// to the model's bounds as [`crate::model::elbo::Latent::from_head`] does.
+/// (`train`'s `tune_prior`): (s, a) normalised → p(z|s,a), read as the
+/// model reads its prior ([`crate::model::elbo::prior`]).
 #[derive(Module, Debug)]
 pub struct TunedPrior {
     pub net: Mlp,
-    pub log_std_min: f64,
-    pub log_std_max: f64,
+    /// The model's config, for reading the network's head.
+    #[module(skip)]
+    pub config: crate::model::ModelConfig,
 }
 
 impl TunedPrior {
     /// The model's prior network on `device`, trainable (the loaded model
     /// is a validation snapshot, without autodiff).
     pub fn of(model: &crate::model::LatentModel, device: &Device) -> Self {
-        let c = model.config();
         TunedPrior {
             net: model.networks().prior.clone().to_device(device).train(),
-            log_std_min: c.log_std_min,
-            log_std_max: c.log_std_max,
+            config: model.config().clone(),
         }
     }
 
     /// (μ, σ²), `[B, d_z]` each, of x `[B, obs_dim + act_dim]`.
-    fn moments(&self, x: Tensor<2>, dz: usize) -> (Tensor<2>, Tensor<2>) {
-        let head = self.net.forward(x, false);
-        let log_std = head
-            .clone()
-            .narrow(1, dz, dz)
-            .clamp(self.log_std_min, self.log_std_max);
-        (head.narrow(1, 0, dz), (log_std * 2.0).exp())
+    fn moments(&self, x: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        match Latent::from_head(self.net.forward(x, false), &self.config) {
+            Latent::Gaussian { mean, log_std } => (mean, (log_std * 2.0).exp()),
+            Latent::Categorical { .. } => {
+                unreachable!("FeatureMap::with_tuned_prior refuses a categorical latent")
+            }
+        }
     }
 }
 
@@ -209,9 +209,9 @@ impl QNet {
     pub fn forward(&self, x: Tensor<2>, r_hat: Tensor<2>) -> Tensor<2> {
         let x = match (&self.rff, &self.prior) {
             (Some(l), Some(p)) => {
-                let [dz, m] = l.weight.dims();
+                let m = l.weight.dims()[1];
                 let sa = x.clone().narrow(1, m, x.dims()[1] - m);
-                let (mu, var) = p.moments(sa, dz);
+                let (mu, var) = p.moments(sa);
                 rff_of_moments(l, mu, var)
             }
             (Some(l), None) => learned_features(l, x),
