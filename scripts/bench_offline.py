@@ -410,6 +410,79 @@ def fastest_peer(seconds):
     return min(peers.items(), key=lambda p: p[1]) if peers else None
 
 
+# The LV-Rep setting the report leads with (the best of those run on every
+# dataset; offline-notes.md says how it was chosen), beside the paper's own
+# settings (`lvrep`). Every other lvrep algorithm is a probe or a control,
+# in a table of its own.
+HEADLINE = ["lvrep+td3bc+sa", "lvrep"]
+
+
+def scores(rows, algos, small):
+    """The score table of `algos`: a row per dataset, the average over
+    `small` where an algorithm has them all, and the average over the
+    datasets every d3rlpy peer among `algos` has, when that is fewer (an
+    algorithm without one of them gets "–"), so that a probe run on a few
+    datasets does not shrink it."""
+    md = ["| dataset | behaviour | " + " | ".join(algos) + " |",
+          "|---|---|" + "---|" * len(algos)]
+    per_algo = {al: {} for al in algos}  # dataset → mean score
+    for ds in sorted(rows):
+        cells = []
+        for al in algos:
+            runs = rows[ds].get(al, [])
+            if not runs:
+                cells.append("–")
+                continue
+            s = [r["final"]["score"] for r in runs]
+            w = np.mean([r["wall_seconds"] for r in runs])
+            per_algo[al][ds] = np.mean(s)
+            cells.append(f"{np.mean(s):.1f} ± {np.std(s):.1f} [{len(s)}], {w:.0f} s")
+        manifest = dataset_file(ds, "manifest.json")
+        behaviour = (f"{json.loads(manifest.read_text())['normalized_score']:.1f}"
+                     if manifest.exists() else "–")
+        md.append(f"| {ds} | {behaviour} | " + " | ".join(cells) + " |")
+
+    def average(datasets):
+        return " | ".join(f"{np.mean([per_algo[al][ds] for ds in datasets]):.1f}"
+                          if all(ds in per_algo[al] for ds in datasets) else "–" for al in algos)
+    md.append(f"| average | | {average(small)} |")
+    peers = [al for al in algos if al not in LVREP_PIPELINES] or algos
+    common = [ds for ds in small if all(ds in per_algo[al] for al in peers)]
+    if common and len(common) < len(small):
+        md.append(f"| average of {', '.join(common)} | | {average(common)} |")
+    return md
+
+
+def times(rows, lv_rep):
+    """The paragraphs of the wall and CPU time of each of `lv_rep` over the
+    fastest d3rlpy peer's, per dataset where both ran."""
+    ratios, cpu_ratios = [], []
+    for ds in sorted(rows):
+        wall = {al: np.mean([r["wall_seconds"] for r in runs]) for al, runs in rows[ds].items()}
+        cpu = {al: np.mean([r["cpu_seconds"] for r in runs]) for al, runs in rows[ds].items()
+               if all("cpu_seconds" in r for r in runs)}
+        ours = [al for al in lv_rep if al in wall]
+        if ours and (fastest := fastest_peer(wall)):
+            ratios.append(f"{ds}: " + ", ".join(
+                f"{al} {wall[al] / fastest[1]:.1f}×" for al in ours))
+        ours = [al for al in ours if al in cpu]
+        if ours and (fastest := fastest_peer(cpu)):
+            peer, t = fastest
+            cpu_ratios.append(f"{ds}: " + ", ".join(
+                f"{al} {cpu[al] / t:.2f}× ({cpu[al]:.0f} s against {peer}'s {t:.0f} s)"
+                for al in ours))
+    md = []
+    if ratios:
+        md += ["", "Wall time over the fastest d3rlpy peer's (above 1: LV-Rep is slower): "
+               + "; ".join(ratios) + "."]
+    if cpu_ratios:
+        md += ["", "CPU time (user + system, all threads: without the time a run waits for a core, "
+               "though the machine's own speed and load still move it) over the fastest d3rlpy "
+               "peer's, on the datasets where every run of both recorded it: "
+               + "; ".join(cpu_ratios) + "."]
+    return md
+
+
 def table(a):
     rows = {}
     report = a.results / "offline.md"
@@ -424,72 +497,34 @@ def table(a):
     if stale:
         print(f"left out {stale} runs made on another version of their dataset", file=sys.stderr)
     algos = sorted({al for d in rows.values() for al in d})
+    peers = [al for al in algos if al not in LVREP_PIPELINES]
+    headline = [al for al in HEADLINE if al in algos]
+    probes = [al for al in algos if al in LVREP_PIPELINES and al not in HEADLINE]
     settings = sorted({json.dumps(r["settings"], sort_keys=True)
                        for d in rows.values() for runs in d.values() for r in runs})
+    # A large version repeats its small dataset: the averages leave it out.
+    small = [ds for ds in sorted(rows) if large_of(ds) is None]
     md = ["# Offline benchmark: LV-Rep against d3rlpy", "",
           "D4RL normalised score of the last policy, mean ± std over seeds (seeds in brackets);",
           "wall time per run in seconds (training and its evaluations; lvrep's includes `fit` and",
           "`penalty`). `behaviour` is the dataset's own score (its manifest). Made by",
           "`scripts/bench_offline.py` (how each algorithm is set up is written there); every run",
-          "is in `reports/benchmarks/runs/`. Settings of the runs in this table:", ""]
+          "is in `reports/benchmarks/runs/`. Settings of the runs in these tables:", ""]
     md += [f"- `{st}`" for st in settings]
-    md += ["", "| dataset | behaviour | " + " | ".join(algos) + " |",
-           "|---|---|" + "---|" * len(algos)]
-    per_algo = {al: {} for al in algos}  # dataset → mean score
-    ratios = []  # each LV-Rep's mean wall time over the fastest d3rlpy peer's, per dataset
-    cpu_ratios = []  # the same in CPU time, where every run of both recorded it
-    for ds in sorted(rows):
-        cells, wall, cpu = [], {}, {}
-        for al in algos:
-            runs = rows[ds].get(al, [])
-            if not runs:
-                cells.append("–")
-                continue
-            s = [r["final"]["score"] for r in runs]
-            w = wall[al] = np.mean([r["wall_seconds"] for r in runs])
-            if all("cpu_seconds" in r for r in runs):
-                cpu[al] = np.mean([r["cpu_seconds"] for r in runs])
-            per_algo[al][ds] = np.mean(s)
-            cells.append(f"{np.mean(s):.1f} ± {np.std(s):.1f} [{len(s)}], {w:.0f} s")
-        manifest = dataset_file(ds, "manifest.json")
-        behaviour = (f"{json.loads(manifest.read_text())['normalized_score']:.1f}"
-                     if manifest.exists() else "–")
-        md.append(f"| {ds} | {behaviour} | " + " | ".join(cells) + " |")
-        lv_rep = [al for al in wall if al in LV_REP_VARIANTS]
-        if lv_rep and (fastest := fastest_peer(wall)):
-            ratios.append(f"{ds}: " + ", ".join(
-                f"{al} {wall[al] / fastest[1]:.1f}×" for al in lv_rep))
-        lv_cpu = [al for al in lv_rep if al in cpu]
-        if lv_cpu and (fastest := fastest_peer(cpu)):
-            peer, t = fastest
-            cpu_ratios.append(f"{ds}: " + ", ".join(
-                f"{al} {cpu[al] / t:.2f}× ({cpu[al]:.0f} s against {peer}'s {t:.0f} s)"
-                for al in lv_cpu))
-    # The average over every dataset where an algorithm has runs on all of
-    # them, and, when some lack datasets, over the datasets every d3rlpy
-    # peer has (an algorithm without one of them gets "–"), so that a probe
-    # run on a few datasets does not shrink it. A large version repeats its
-    # small dataset: it is left out of both.
-    small = [ds for ds in sorted(rows) if large_of(ds) is None]
-    md.append("| average | | " + " | ".join(
-        f"{np.mean([per_algo[al][ds] for ds in small]):.1f}"
-        if all(ds in per_algo[al] for ds in small) else "–" for al in algos) + " |")
-    peers = [al for al in algos if al not in LVREP_PIPELINES] or algos
-    common = [ds for ds in small if all(ds in per_algo[al] for al in peers)]
-    if common and len(common) < len(small):
-        md.append(f"| average of {', '.join(common)} | | " + " | ".join(
-            f"{np.mean([per_algo[al][ds] for ds in common]):.1f}"
-            if all(ds in per_algo[al] for ds in common) else "–" for al in algos) + " |")
+    md += ["", "## LV-Rep against d3rlpy's IQL, CQL and TD3+BC", "",
+           f"LV-Rep as the report leads with it (`{HEADLINE[0]}`) and with the paper's settings "
+           f"(`{HEADLINE[1]}`); `offline-notes.md` says what each is and how the first was chosen.", ""]
+    md += scores(rows, peers + headline, small)
     if len(small) < len(rows):
-        md += ["", "The averages leave out the large versions (`-large`), which repeat a dataset above at ten times its size."]
-    if ratios:
-        md += ["", "Wall time of LV-Rep over the fastest d3rlpy peer's (above 1: LV-Rep is slower): "
-               + "; ".join(ratios) + "."]
-    if cpu_ratios:
-        md += ["", "CPU time (user + system, all threads: without the time a run waits for a core, "
-               "though the machine's own speed still moves it) of LV-Rep over the fastest d3rlpy "
-               "peer's, on the datasets where every run of both recorded it: "
-               + "; ".join(cpu_ratios) + "."]
+        md += ["", "The averages leave out the large versions (`-large`), which repeat a dataset "
+               "above at ten times its size."]
+    md += times(rows, headline)
+    if probes:
+        md += ["", "## lvrep's other settings and controls", "",
+               "The probes behind the choice above and lvrep's own baselines (no model: "
+               "`lvrep-*`, `sac+*`), with TD3+BC, the peer they are closest to, for reference.", ""]
+        md += scores(rows, [al for al in ["td3plusbc"] if al in peers] + probes, small)
+        md += times(rows, [al for al in probes if al in LV_REP_VARIANTS])
     md += ["", "Learning curves (normalised score of the evaluations during training, mean over seeds):", ""]
     curves = a.results / "curves"
     curves.mkdir(parents=True, exist_ok=True)
