@@ -344,6 +344,12 @@ LVREP_PIPELINES = {
     # Its ablation: the same with the penalty's weight β at 0 (φ still in
     # the critics' input, b in neither targets nor actor).
     "lvrep+td3bc+sa+p0": PAIR.replace("{train}", "bc_weight = 0.4\ncritic_state_action = true\npenalty_weight = 0.0\n" + T0 + TD3),
+    # `lvrep+td3bc+sa` with the fit's budget in steps, not passes over
+    # the data: 71 minibatches an epoch (one pass over a 20k-transition
+    # dataset's training rows), so 50 epochs are at most 3,550 steps on any
+    # dataset.
+    "lvrep+td3bc+sa+f71": PAIR.replace("kl_weight = 0.01\n", "kl_weight = 0.01\nsteps_per_epoch = 71\n")
+                               .replace("{train}", "bc_weight = 0.4\ncritic_state_action = true\n" + T0 + TD3),
     # The pair under the same settings, each critic with its own copy of
     # the fitted prior network and learned random features, both trained
     # by the critic's loss (`tune_prior`): the ELBO's representation
@@ -417,15 +423,16 @@ def fastest_peer(seconds):
 HEADLINE = ["lvrep+td3bc+sa", "lvrep"]
 
 
-def scores(rows, algos, small):
+def scores(rows, algos, small, peers):
     """The score table of `algos`: a row per dataset, the average over
     `small` where an algorithm has them all, and the average over the
-    datasets every d3rlpy peer among `algos` has, when that is fewer (an
-    algorithm without one of them gets "–"), so that a probe run on a few
-    datasets does not shrink it."""
+    datasets of each d3rlpy peer in `peers` that lacks some (an
+    algorithm without one of them gets "–"), so that a peer or a probe
+    run on fewer datasets still has an average to compare."""
     md = ["| dataset | behaviour | " + " | ".join(algos) + " |",
           "|---|---|" + "---|" * len(algos)]
     per_algo = {al: {} for al in algos}  # dataset → mean score
+    covered = {al: [ds for ds in small if al in rows[ds]] for al in peers}
     for ds in sorted(rows):
         cells = []
         for al in algos:
@@ -446,10 +453,15 @@ def scores(rows, algos, small):
         return " | ".join(f"{np.mean([per_algo[al][ds] for ds in datasets]):.1f}"
                           if all(ds in per_algo[al] for ds in datasets) else "–" for al in algos)
     md.append(f"| average | | {average(small)} |")
-    peers = [al for al in algos if al not in LVREP_PIPELINES] or algos
-    common = [ds for ds in small if all(ds in per_algo[al] for al in peers)]
-    if common and len(common) < len(small):
-        md.append(f"| average of {', '.join(common)} | | {average(common)} |")
+    # And over the datasets of each d3rlpy peer that lacks some, the most
+    # covered first.
+    seen = []
+    for peer in sorted(peers, key=lambda al: -len(covered[al])):
+        cover = covered[peer]
+        if cover and len(cover) < len(small) and cover not in seen:
+            seen.append(cover)
+            names = ", ".join(cover) if len(cover) <= 3 else f"the {len(cover)} datasets"
+            md.append(f"| average of {names} {peer} has | | {average(cover)} |")
     return md
 
 
@@ -514,7 +526,7 @@ def table(a):
     md += ["", "## LV-Rep against d3rlpy's IQL, CQL and TD3+BC", "",
            f"LV-Rep as the report leads with it (`{HEADLINE[0]}`) and with the paper's settings "
            f"(`{HEADLINE[1]}`); `offline-notes.md` says what each is and how the first was chosen.", ""]
-    md += scores(rows, peers + headline, small)
+    md += scores(rows, peers + headline, small, peers)
     if len(small) < len(rows):
         md += ["", "The averages leave out the large versions (`-large`), which repeat a dataset "
                "above at ten times its size."]
@@ -523,7 +535,7 @@ def table(a):
         md += ["", "## lvrep's other settings and controls", "",
                "The probes behind the choice above and lvrep's own baselines (no model: "
                "`lvrep-*`, `sac+*`), with TD3+BC, the peer they are closest to, for reference.", ""]
-        md += scores(rows, [al for al in ["td3plusbc"] if al in peers] + probes, small)
+        md += scores(rows, [al for al in ["td3plusbc"] if al in peers] + probes, small, peers)
         md += times(rows, [al for al in probes if al in LV_REP_VARIANTS])
     md += ["", "Learning curves (normalised score of the evaluations during training, mean over seeds):", ""]
     curves = a.results / "curves"
