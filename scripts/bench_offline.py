@@ -416,8 +416,9 @@ def fastest_peer(seconds):
     return min(peers.items(), key=lambda p: p[1]) if peers else None
 
 
-# The LV-Rep setting the report leads with (the best of those run on every
-# dataset; offline-notes.md says how it was chosen), beside the paper's own
+# The LV-Rep setting the report leads with (the best of the settings that
+# fit a model on the four datasets the probes ran on, then run unchanged
+# on every other; offline-notes.md says more), beside the paper's own
 # settings (`lvrep`). Every other lvrep algorithm is a probe or a control,
 # in a table of its own.
 HEADLINE = ["lvrep+td3bc+sa", "lvrep"]
