@@ -307,6 +307,10 @@ PAIR = (LV_REP.replace("[stages.penalty]\n", "[stages.model.model]\nkl_weight = 
 # smoothing (TD3+BC's 2, 0.2 and clip 0.5).
 T0 = "init_temperature = 0.001\nalpha_lr = 1e-12\n"
 TD3 = "actor_every = 2\ntarget_noise = 0.2\ntarget_noise_clip = 0.5\n"
+# The training fields `lvrep+td3bc+sa` (below) and its variants share,
+# and its pipeline, which the variants change in one place each.
+SA = "bc_weight = 0.4\ncritic_state_action = true\n"
+PAIR_SA = PAIR.replace("{train}", SA + T0 + TD3)
 
 
 def train_only(fields):
@@ -340,16 +344,15 @@ LVREP_PIPELINES = {
     # The pair's model and penalty under the same settings, the critics on
     # [φ, s, a] (not the paper's critic): what the penalty adds to a critic
     # whose basis holds (s, a).
-    "lvrep+td3bc+sa": PAIR.replace("{train}", "bc_weight = 0.4\ncritic_state_action = true\n" + T0 + TD3),
+    "lvrep+td3bc+sa": PAIR_SA,
     # Its ablation: the same with the penalty's weight β at 0 (φ still in
     # the critics' input, b in neither targets nor actor).
-    "lvrep+td3bc+sa+p0": PAIR.replace("{train}", "bc_weight = 0.4\ncritic_state_action = true\npenalty_weight = 0.0\n" + T0 + TD3),
+    "lvrep+td3bc+sa+p0": PAIR.replace("{train}", SA + "penalty_weight = 0.0\n" + T0 + TD3),
     # `lvrep+td3bc+sa` with the fit's budget in steps, not passes over
     # the data: 71 minibatches an epoch (one pass over a 20k-transition
     # dataset's training rows), so 50 epochs are at most 3,550 steps on any
     # dataset.
-    "lvrep+td3bc+sa+f71": PAIR.replace("kl_weight = 0.01\n", "kl_weight = 0.01\nsteps_per_epoch = 71\n")
-                               .replace("{train}", "bc_weight = 0.4\ncritic_state_action = true\n" + T0 + TD3),
+    "lvrep+td3bc+sa+f71": PAIR_SA.replace("kl_weight = 0.01\n", "kl_weight = 0.01\nsteps_per_epoch = 71\n"),
     # The pair under the same settings, each critic with its own copy of
     # the fitted prior network and learned random features, both trained
     # by the critic's loss (`tune_prior`): the ELBO's representation
