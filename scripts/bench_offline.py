@@ -309,6 +309,8 @@ T0 = "init_temperature = 0.001\nalpha_lr = 1e-12\n"
 TD3 = "actor_every = 2\ntarget_noise = 0.2\ntarget_noise_clip = 0.5\n"
 # The training fields `lvrep+td3bc+sa` (below) and its variants share,
 # and its pipeline, which the variants change in one place each.
+# TD3's actor loss, on Q₁ alone (min(Q₁, Q₂) otherwise, SAC's).
+Q1 = "actor_q1 = true\n"
 SA = "bc_weight = 0.4\ncritic_state_action = true\n"
 PAIR_SA = PAIR.replace("{train}", SA + T0 + TD3)
 
@@ -353,6 +355,9 @@ LVREP_PIPELINES = {
     # dataset's training rows), so 50 epochs are at most 3,550 steps on any
     # dataset.
     "lvrep+td3bc+sa+f71": PAIR_SA.replace("kl_weight = 0.01\n", "kl_weight = 0.01\nsteps_per_epoch = 71\n"),
+    # `+sa` with the actor's Q term on Q₁ alone (`actor_q1`), as TD3 and
+    # d3rlpy's TD3+BC have it, not min(Q₁, Q₂).
+    "lvrep+td3bc+sa+q1": PAIR_SA.replace(TD3, TD3 + Q1),
     # The pair under the same settings, each critic with its own copy of
     # the fitted prior network and learned random features, both trained
     # by the critic's loss (`tune_prior`): the ELBO's representation
@@ -370,6 +375,8 @@ LVREP_PIPELINES = {
     # temperature near 0, TD3's delay and smoothing. The actor stays
     # tanh-Gaussian (d3rlpy's is deterministic).
     "lvrep-td3bc": train_only('algo = "sac"\nbc_weight = 0.4\n' + T0 + TD3),
+    # The same with the actor on Q₁ alone (`actor_q1`), as d3rlpy's.
+    "lvrep-td3bc+q1": train_only('algo = "sac"\nbc_weight = 0.4\n' + T0 + TD3 + Q1),
 }
 
 

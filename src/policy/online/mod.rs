@@ -480,6 +480,7 @@ impl<'a> Run<'a> {
             update_actor: true,
             target_noise: 0.0,
             target_noise_clip: 0.0,
+            actor_q1: false,
         };
         // The buffer keeps every step; sized up front for up to 2^20 of them.
         let rows = config.steps.min(1 << 20) as usize;

@@ -89,6 +89,10 @@ pub struct TrainConfig {
     pub target_noise: f64,
     /// The clip of `target_noise`. Default 0.5 (TD3's).
     pub target_noise_clip: f64,
+    /// The actor's Q term is Q₁ alone, as TD3 (and d3rlpy's TD3+BC) have
+    /// it, so the actor's step runs one critic, not two. Default false
+    /// (min(Q₁, Q₂), SAC's, the paper's).
+    pub actor_q1: bool,
     /// `lvrep_sac`: the critics see the latent z̄(s,a) (the prior's mean,
     /// or its class probabilities) beside φ, as public LV-Rep code feeds
     /// z to a learned layer in its critic; b stays φᵀΣ⁻¹φ. Not the paper's
@@ -173,6 +177,7 @@ impl Default for TrainConfig {
             actor_every: 1,
             target_noise: 0.0,
             target_noise_clip: 0.5,
+            actor_q1: false,
             critic_latent: false,
             critic_state_action: false,
             learn_features: false,

@@ -817,6 +817,7 @@ impl Trainer<'_> {
             update_actor: true,
             target_noise: c.target_noise,
             target_noise_clip: c.target_noise_clip,
+            actor_q1: c.actor_q1,
         }
     }
 

@@ -319,6 +319,11 @@ impl Critics {
         )
     }
 
+    /// Q₁ alone, `[B, 1]`.
+    pub fn first(&self, x: Tensor<2>, r_hat: Tensor<2>) -> Tensor<2> {
+        self.q1.forward(x, r_hat)
+    }
+
     /// min(Q₁, Q₂), `[B, 1]`.
     pub fn min(&self, x: Tensor<2>, r_hat: Tensor<2>) -> Tensor<2> {
         let (a, b) = self.forward(x, r_hat);

@@ -80,6 +80,8 @@ pub struct Hyper {
     /// added to a′ in `[-1, 1]` units (std 0: none).
     pub target_noise: f64,
     pub target_noise_clip: f64,
+    /// Whether the actor's Q is Q₁ alone (TD3's), not min(Q₁, Q₂).
+    pub actor_q1: bool,
 }
 
 impl Hyper {
@@ -196,7 +198,11 @@ impl Sac {
             let (x_pi, r_pi) = input.encode(b.obs, frame.raw(draw.action.clone()), noise);
             let frozen = self.critics.frozen();
             let b_pi = input.penalty(x_pi.clone());
-            let q_pi = frozen.min(x_pi, r_pi);
+            let q_pi = if hp.actor_q1 {
+                frozen.first(x_pi, r_pi)
+            } else {
+                frozen.min(x_pi, r_pi)
+            };
             let mut actor_loss = alpha * draw.log_prob.clone() - q_pi.clone();
             if hp.actor_b != 0.0 {
                 actor_loss = actor_loss + b_pi.clone() * hp.actor_b;

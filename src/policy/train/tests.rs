@@ -811,3 +811,61 @@ fn actor_every_delays_the_actor_and_target_noise_enters() {
         assert_ne!(run(12, 1, 0.2), run(12, 1, 0.0), "{algo:?}");
     }
 }
+
+/// With `actor_q1` the actor follows Q₁ alone (TD3's): where Q₂ lies far
+/// above Q₁, so that min(Q₁, Q₂) is Q₁, the actor's bits after an update
+/// are those of the min; where Q₂ lies far below, they are not.
+#[test]
+fn the_actor_on_q1_follows_q1_alone() {
+    let d = cpu().autodiff();
+    let (od, ad, rows) = (3, 2, 32);
+    let frame = Frame::of(
+        PolicyConfig::new(
+            od,
+            vec![16],
+            Activation::Relu,
+            vec![-1.0; ad],
+            vec![1.0; ad],
+        ),
+        &d,
+    );
+    let run = |shift: f32, actor_q1: bool| {
+        let mut critics = Critics::on_input(od + ad, &[16], &mut ChaCha8Rng::seed_from_u64(5), &d);
+        let last = critics.q2.mlp.layers.last_mut().expect("a layer");
+        let bias = last.bias.take().expect("a bias").val();
+        last.bias = Some(burn::module::Param::from_tensor((bias + shift).detach()));
+        let mut sac = Sac::new(critics, 0.1, &d);
+        let mut actor = ActorNet::init(od, ad, &[16], &mut ChaCha8Rng::seed_from_u64(6), &d);
+        let b = Batch {
+            obs: matrix(seeded(rows * od, 1, 1.0), rows, od, &d),
+            act: matrix(seeded(rows * ad, 2, 0.5), rows, ad, &d),
+            reward: matrix(seeded(rows, 3, 1.0), rows, 1, &d),
+            next_obs: matrix(seeded(rows * od, 4, 1.0), rows, od, &d),
+            not_done: matrix(vec![1.0; rows], rows, 1, &d),
+            encoded: None,
+        };
+        let hp = sac::Hyper {
+            gamma: 0.99,
+            tau: 0.005,
+            actor_lr: 3e-4,
+            critic_lr: 3e-4,
+            alpha_lr: 3e-4,
+            target_entropy: -(ad as f64),
+            reward_b: 0.0,
+            next_b: 0.0,
+            actor_b: 0.0,
+            bc_weight: 0.4,
+            update_actor: true,
+            target_noise: 0.0,
+            target_noise_clip: 0.0,
+            actor_q1,
+        };
+        let mut noise = ChaCha8Rng::seed_from_u64(7);
+        let input = sac::StateAction(None);
+        sac.update(&mut actor, &frame, b, &input, &hp, &mut noise, &d)
+            .expect("an update");
+        actor.tensors().expect("the actor")
+    };
+    assert_eq!(run(1e3, true), run(1e3, false));
+    assert_ne!(run(-1e3, true), run(-1e3, false));
+}
