@@ -51,7 +51,9 @@ held near 0 and `bc_weight` 1.0. `lvrep+td3bc+lf`: the pair's model, penalty
 and learned features under `lvrep-td3bc`'s settings (below). `lvrep+td3bc+sa`:
 the pair's model and penalty under the same settings, the critic on [φ, s, a]
 (`critic_state_action`); `lvrep+td3bc+sa+p0` the same with β = 0
-(`penalty_weight`), its ablation. `lvrep+td3bc+tp`: the pair under the
+(`penalty_weight`), its ablation; `+sa+f71` with the fit's budget in steps
+(`steps_per_epoch` 71); `+sa+q1` with the actor on Q₁ alone (`actor_q1`,
+TD3's). `lvrep+td3bc+tp`: the pair under the
 same settings, each critic with its own copy of the fitted prior network
 and learned random features, both trained by the critic's loss
 (`tune_prior`). `sac+bc`: lvrep's SAC with the same
@@ -59,7 +61,8 @@ actor loss but the critic on (s, a) (`train` with `algo = "sac"`), the
 control for what the critic on φ changes. `sac+bc1+t0`: the same control for
 `lvrep+bc1+lf+t0` (its actor's settings, the critic on (s, a)). `lvrep-td3bc`:
 lvrep's SAC set up as TD3+BC (LVREP_PIPELINES), the check of lvrep's actor and
-critic machinery against d3rlpy's TD3+BC (not a peer in the speed ratio).
+critic machinery against d3rlpy's TD3+BC (not a peer in the speed ratio);
+`lvrep-td3bc+q1` the same with the actor on Q₁ alone, as d3rlpy's.
 """
 
 import argparse
