@@ -90,8 +90,7 @@ pub struct TrainConfig {
     /// The clip of `target_noise`. Default 0.5 (TD3's).
     pub target_noise_clip: f64,
     /// The actor's Q term is Q₁ alone, as TD3 (and d3rlpy's TD3+BC) have
-    /// it, so the actor's step runs one critic, not two. Default false
-    /// (min(Q₁, Q₂), SAC's, the paper's).
+    /// it. Default false (min(Q₁, Q₂), SAC's, the paper's).
     pub actor_q1: bool,
     /// `lvrep_sac`: the critics see the latent z̄(s,a) (the prior's mean,
     /// or its class probabilities) beside φ, as public LV-Rep code feeds
