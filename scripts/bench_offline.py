@@ -310,10 +310,13 @@ PAIR = (LV_REP.replace("[stages.penalty]\n", "[stages.model.model]\nkl_weight = 
 # smoothing (TD3+BC's 2, 0.2 and clip 0.5).
 T0 = "init_temperature = 0.001\nalpha_lr = 1e-12\n"
 TD3 = "actor_every = 2\ntarget_noise = 0.2\ntarget_noise_clip = 0.5\n"
-# The training fields `lvrep+td3bc+sa` (below) and its variants share,
-# and its pipeline, which the variants change in one place each.
 # TD3's actor loss, on Q₁ alone (min(Q₁, Q₂) otherwise, SAC's).
 Q1 = "actor_q1 = true\n"
+# lvrep's TD3+BC without a model (`lvrep-td3bc`, below): SAC with the
+# critic on (s, a), TD3+BC's behaviour term and the settings above.
+TD3BC = 'algo = "sac"\nbc_weight = 0.4\n' + T0 + TD3
+# The training fields `lvrep+td3bc+sa` (below) and its variants share,
+# and its pipeline, which the variants change in one place each.
 SA = "bc_weight = 0.4\ncritic_state_action = true\n"
 PAIR_SA = PAIR.replace("{train}", SA + T0 + TD3)
 
@@ -377,9 +380,9 @@ LVREP_PIPELINES = {
     # (s, a), the behaviour term at TD3+BC's α = 2.5 (`bc_weight` 0.4), the
     # temperature near 0, TD3's delay and smoothing. The actor stays
     # tanh-Gaussian (d3rlpy's is deterministic).
-    "lvrep-td3bc": train_only('algo = "sac"\nbc_weight = 0.4\n' + T0 + TD3),
+    "lvrep-td3bc": train_only(TD3BC),
     # The same with the actor on Q₁ alone (`actor_q1`), as d3rlpy's.
-    "lvrep-td3bc+q1": train_only('algo = "sac"\nbc_weight = 0.4\n' + T0 + TD3 + Q1),
+    "lvrep-td3bc+q1": train_only(TD3BC + Q1),
 }
 
 
