@@ -53,10 +53,10 @@ the pair's model and penalty under the same settings, the critic on [φ, s, a]
 (`critic_state_action`); `lvrep+td3bc+sa+p0` the same with β = 0
 (`penalty_weight`), its ablation; `+sa+f71` with the fit's budget in steps
 (`steps_per_epoch` 71); `+sa+q1` with the actor on Q₁ alone (`actor_q1`,
-TD3's). `lvrep+td3bc+tp`: the pair under the
-same settings, each critic with its own copy of the fitted prior network
-and learned random features, both trained by the critic's loss
-(`tune_prior`). `sac+bc`: lvrep's SAC with the same
+TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8.
+`lvrep+td3bc+tp`: the pair under the same settings, each critic with its
+own copy of the fitted prior network and learned random features, both
+trained by the critic's loss (`tune_prior`). `sac+bc`: lvrep's SAC with the same
 actor loss but the critic on (s, a) (`train` with `algo = "sac"`), the
 control for what the critic on φ changes. `sac+bc1+t0`: the same control for
 `lvrep+bc1+lf+t0` (its actor's settings, the critic on (s, a)). `lvrep-td3bc`:
@@ -364,6 +364,11 @@ LVREP_PIPELINES = {
     # `+sa` with the actor's Q term on Q₁ alone (`actor_q1`), as TD3 and
     # d3rlpy's TD3+BC have it, not min(Q₁, Q₂).
     "lvrep+td3bc+sa+q1": PAIR_SA.replace(TD3, TD3 + Q1),
+    # `+sa` with a 64-dim latent (the paper's ablation of 256 against 64
+    # and 128) and the random features' length scale at √64 = 8, as `+sa`'s
+    # 16 is √256: the fit's networks and the critics' φ cheaper to compute.
+    "lvrep+td3bc+sa+z64": PAIR_SA.replace("kl_weight = 0.01\n", "kl_weight = 0.01\nlatent_dim = 64\n")
+                                 .replace("length_scale = 16.0\n", "length_scale = 8.0\n"),
     # The pair under the same settings, each critic with its own copy of
     # the fitted prior network and learned random features, both trained
     # by the critic's loss (`tune_prior`): the ELBO's representation
