@@ -32,7 +32,8 @@ the wall time per run, each LV-Rep variant's wall time over the fastest
 d3rlpy peer's, the same ratio in CPU time (user + system of the run's
 process, `cpu_seconds` in the run file: lvrep's child process, d3rlpy's
 training and evaluation; it does not count the time a run waits for a
-core while other jobs run, but the machine's own speed still moves it), and
+core while other jobs run, but the machine's own speed still moves it, so
+the run file also names the processor it finished on, `processor`), and
 learning curves
 (reports/benchmarks/curves/<dataset>.svg, matplotlib).
 
@@ -424,6 +425,23 @@ def run_lvrep(algo, dataset, seed, a):
     return env_id, curve, wall, cpu
 
 
+def processor():
+    """The processor this machine reports (model name, family and model from
+    /proc/cpuinfo), so that CPU times are compared between runs on one kind
+    of machine; None where it says nothing."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return None
+    info = {}
+    for line in lines:
+        key, _, value = line.partition(":")
+        info.setdefault(key.strip(), value.strip())
+    if "model name" not in info:
+        return None
+    return f"{info['model name']} (family {info.get('cpu family', '?')}, model {info.get('model', '?')})"
+
+
 def children_cpu():
     """User and system CPU seconds of this process's finished children."""
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -633,6 +651,7 @@ def main():
                     run |= {"env": env_id, "wall_seconds": wall, "final": curve[-1], "curve": curve}
                     if not np.isnan(cpu):  # NaN: resumed from a checkpoint that did not count it
                         run["cpu_seconds"] = cpu
+                    run["processor"] = processor()
                     f.parent.mkdir(parents=True, exist_ok=True)
                     f.write_text(json.dumps(run, indent=1) + "\n")
                     # The run is in its file: a later --rerun starts afresh.
