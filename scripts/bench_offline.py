@@ -57,8 +57,8 @@ the pair's model and penalty under the same settings, the critic on [φ, s, a]
 TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8.
 `lvrep+td3bc+tp`: the pair under the same settings, each critic with its
 own copy of the fitted prior network and learned random features, both
-trained by the critic's loss (`tune_prior`). `sac+bc`: lvrep's SAC with the same
-actor loss but the critic on (s, a) (`train` with `algo = "sac"`), the
+trained by the critic's loss (`tune_prior`). `sac+bc`: lvrep's SAC with
+the same actor loss but the critic on (s, a) (`train` with `algo = "sac"`), the
 control for what the critic on φ changes. `sac+bc1+t0`: the same control for
 `lvrep+bc1+lf+t0` (its actor's settings, the critic on (s, a)). `lvrep-td3bc`:
 lvrep's SAC set up as TD3+BC (LVREP_PIPELINES), the check of lvrep's actor and
