@@ -58,9 +58,10 @@ TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8.
 `lvrep+td3bc+tp`: the pair under the same settings, each critic with its
 own copy of the fitted prior network and learned random features, both
 trained by the critic's loss (`tune_prior`). `sac+bc`: lvrep's SAC with
-the same actor loss but the critic on (s, a) (`train` with `algo = "sac"`), the
-control for what the critic on φ changes. `sac+bc1+t0`: the same control for
-`lvrep+bc1+lf+t0` (its actor's settings, the critic on (s, a)). `lvrep-td3bc`:
+the same actor loss but the critic on (s, a) (`train` with
+`algo = "sac"`), the control for what the critic on φ changes.
+`sac+bc1+t0`: the same control for `lvrep+bc1+lf+t0` (its actor's
+settings, the critic on (s, a)). `lvrep-td3bc`:
 lvrep's SAC set up as TD3+BC (LVREP_PIPELINES), the check of lvrep's actor and
 critic machinery against d3rlpy's TD3+BC (not a peer in the speed ratio);
 `lvrep-td3bc+q1` the same with the actor on Q₁ alone, as d3rlpy's.
@@ -322,6 +323,11 @@ SA = "bc_weight = 0.4\ncritic_state_action = true\n"
 PAIR_SA = PAIR.replace("{train}", SA + T0 + TD3)
 
 
+def sa_with(model):
+    """`lvrep+td3bc+sa`'s pipeline with `model`'s fields added to its fit."""
+    return PAIR_SA.replace("kl_weight = 0.01\n", "kl_weight = 0.01\n" + model)
+
+
 def train_only(fields):
     """A pipeline of lvrep's `train` alone (no model, no penalty) with `fields`."""
     return PIPELINE_HEAD + """[stages.policy]
@@ -361,15 +367,15 @@ LVREP_PIPELINES = {
     # the data: 71 minibatches an epoch (one pass over a 20k-transition
     # dataset's training rows), so 50 epochs are at most 3,550 steps on any
     # dataset.
-    "lvrep+td3bc+sa+f71": PAIR_SA.replace("kl_weight = 0.01\n", "kl_weight = 0.01\nsteps_per_epoch = 71\n"),
+    "lvrep+td3bc+sa+f71": sa_with("steps_per_epoch = 71\n"),
     # `+sa` with the actor's Q term on Q₁ alone (`actor_q1`), as TD3 and
     # d3rlpy's TD3+BC have it, not min(Q₁, Q₂).
     "lvrep+td3bc+sa+q1": PAIR_SA.replace(TD3, TD3 + Q1),
     # `+sa` with a 64-dim latent (the paper's ablation of 256 against 64
     # and 128) and the random features' length scale at √64 = 8, as `+sa`'s
     # 16 is √256: the fit's networks and the critics' φ cheaper to compute.
-    "lvrep+td3bc+sa+z64": PAIR_SA.replace("kl_weight = 0.01\n", "kl_weight = 0.01\nlatent_dim = 64\n")
-                                 .replace("length_scale = 16.0\n", "length_scale = 8.0\n"),
+    "lvrep+td3bc+sa+z64": sa_with("latent_dim = 64\n").replace("length_scale = 16.0\n",
+                                                                "length_scale = 8.0\n"),
     # The pair under the same settings, each critic with its own copy of
     # the fitted prior network and learned random features, both trained
     # by the critic's loss (`tune_prior`): the ELBO's representation
@@ -425,10 +431,11 @@ def run_lvrep(algo, dataset, seed, a):
     return env_id, curve, wall, cpu
 
 
+@functools.cache
 def processor():
     """The processor this machine reports (model name, family and model from
     /proc/cpuinfo), so that CPU times are compared between runs on one kind
-    of machine; None where it says nothing."""
+    of machine; None where it says nothing. Read once per process."""
     try:
         lines = Path("/proc/cpuinfo").read_text().splitlines()
     except OSError:
