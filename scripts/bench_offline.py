@@ -33,8 +33,8 @@ d3rlpy peer's, the same ratio in CPU time (user + system of the run's
 process, `cpu_seconds` in the run file: lvrep's child process, d3rlpy's
 training and evaluation; it does not count the time a run waits for a
 core while other jobs run, but the machine's own speed still moves it, so
-the run file also names the processor it finished on, `processor`), and
-learning curves
+the run file also names the processor it finished on, `processor`, and the
+CPU ratios pair only runs on one kind of processor), and learning curves
 (reports/benchmarks/curves/<dataset>.svg, matplotlib).
 
 Peer settings: d3rlpy 2.8.1's algorithms with the hyperparameters of its
@@ -512,34 +512,69 @@ def scores(rows, algos, small, peers):
     return md
 
 
+def over_fastest(seconds, lv_rep, text):
+    """`text(algorithm, ratio, peer)` for each of `lv_rep` in `seconds`
+    (algorithm → mean seconds), its ratio over the fastest d3rlpy peer's,
+    joined by commas; None without one of each."""
+    ours = [al for al in lv_rep if al in seconds]
+    fastest = fastest_peer(seconds)
+    if not ours or fastest is None:
+        return None
+    peer, t = fastest
+    return ", ".join(text(al, seconds[al] / t, peer) for al in ours)
+
+
 def times(rows, lv_rep):
     """The paragraphs of the wall and CPU time of each of `lv_rep` over the
-    fastest d3rlpy peer's, per dataset where both ran."""
-    ratios, cpu_ratios = [], []
+    fastest d3rlpy peer's, per dataset where both ran; the CPU times only
+    between runs that finished on one kind of processor."""
+    ratios = []
     for ds in sorted(rows):
         wall = {al: np.mean([r["wall_seconds"] for r in runs]) for al, runs in rows[ds].items()}
-        cpu = {al: np.mean([r["cpu_seconds"] for r in runs]) for al, runs in rows[ds].items()
-               if all("cpu_seconds" in r for r in runs)}
-        ours = [al for al in lv_rep if al in wall]
-        if ours and (fastest := fastest_peer(wall)):
-            ratios.append(f"{ds}: " + ", ".join(
-                f"{al} {wall[al] / fastest[1]:.1f}×" for al in ours))
-        ours = [al for al in ours if al in cpu]
-        if ours and (fastest := fastest_peer(cpu)):
-            peer, t = fastest
-            cpu_ratios.append(f"{ds}: " + ", ".join(
-                f"{al} {cpu[al] / t:.2f}× ({cpu[al]:.0f} s against {peer}'s {t:.0f} s)"
-                for al in ours))
+        if text := over_fastest(wall, lv_rep, lambda al, ratio, peer: f"{al} {ratio:.1f}×"):
+            ratios.append(f"{ds}: {text}")
     md = []
     if ratios:
-        md += ["", "Wall time over the fastest d3rlpy peer's (above 1: LV-Rep is slower): "
+        md += ["", "Wall time over the fastest d3rlpy peer's (above 1: LV-Rep is slower; runs "
+               "of every machine and load together, where the CPU times below pair runs by "
+               "processor): "
                + "; ".join(ratios) + "."]
-    if cpu_ratios:
+    by_processor = cpu_ratios(rows, lv_rep)
+    if by_processor:
         md += ["", "CPU time (user + system, all threads: without the time a run waits for a core, "
-               "though the machine's own speed and load still move it) over the fastest d3rlpy "
-               "peer's, on the datasets where every run of both recorded it: "
-               + "; ".join(cpu_ratios) + "."]
+               "though the machine's own speed and load still move it) over that of the fastest "
+               "d3rlpy peer run on the same kind of processor (`processor` in the run file; "
+               "runs from before 2026-12-22 do not name theirs and are paired as one group, "
+               "though they ran on more than one kind of machine), with the number of runs "
+               "of each:", ""]
+        md += [f"- {name}: " + "; ".join(parts) + "." for name, parts in by_processor]
     return md
+
+
+def cpu_ratios(rows, lv_rep):
+    """[(processor, [ratio text per dataset])]: the CPU time of each of
+    `lv_rep` over the fastest d3rlpy peer's, from the runs that recorded it
+    and finished on that processor; the runs that do not name one last."""
+    groups = {}  # processor → dataset → algorithm → CPU seconds of its runs
+    for ds, by_algo in rows.items():
+        for al, runs in by_algo.items():
+            for r in runs:
+                if "cpu_seconds" in r:
+                    groups.setdefault(r.get("processor"), {}).setdefault(ds, {}) \
+                        .setdefault(al, []).append(r["cpu_seconds"])
+    out = []
+    for name in sorted(groups, key=lambda n: (n is None, n or "")):
+        parts = []
+        for ds, algos in sorted(groups[name].items()):
+            cpu = {al: np.mean(t) for al, t in algos.items()}
+            text = over_fastest(cpu, lv_rep, lambda al, ratio, peer: (
+                f"{al} {ratio:.2f}× ({cpu[al]:.0f} s against {peer}'s {cpu[peer]:.0f} s, "
+                f"{len(algos[al])} and {len(algos[peer])} runs)"))
+            if text:
+                parts.append(f"{ds}: {text}")
+        if parts:
+            out.append((name or "processor not recorded", parts))
+    return out
 
 
 def table(a):
