@@ -55,6 +55,9 @@ the pair's model and penalty under the same settings, the critic on [φ, s, a]
 (`penalty_weight`), its ablation; `+sa+f71` with the fit's budget in steps
 (`steps_per_epoch` 71); `+sa+q1` with the actor on Q₁ alone (`actor_q1`,
 TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8.
+`lvrep+awr+sa`: `+sa` with the actor's Q and behaviour terms replaced by
+an advantage-weighted behaviour term (`awr_temperature` 1), IQL's form
+of the actor.
 `lvrep+td3bc+tp`: the pair under the same settings, each critic with its
 own copy of the fitted prior network and learned random features, both
 trained by the critic's loss (`tune_prior`). `sac+bc`: lvrep's SAC with
@@ -64,7 +67,8 @@ the same actor loss but the critic on (s, a) (`train` with
 settings, the critic on (s, a)). `lvrep-td3bc`:
 lvrep's SAC set up as TD3+BC (LVREP_PIPELINES), the check of lvrep's actor and
 critic machinery against d3rlpy's TD3+BC (not a peer in the speed ratio);
-`lvrep-td3bc+q1` the same with the actor on Q₁ alone, as d3rlpy's.
+`lvrep-td3bc+q1` the same with the actor on Q₁ alone, as d3rlpy's;
+`lvrep-awr` the same with `lvrep+awr+sa`'s advantage-weighted actor.
 """
 
 import argparse
@@ -376,6 +380,12 @@ LVREP_PIPELINES = {
     # 16 is √256: the fit's networks and the critics' φ cheaper to compute.
     "lvrep+td3bc+sa+z64": sa_with("latent_dim = 64\n").replace("length_scale = 16.0\n",
                                                                 "length_scale = 8.0\n"),
+    # `+sa` with the advantage-weighted actor (`awr_temperature` 1, the
+    # advantage in units of its batch's sd; not the paper's actor) in place
+    # of TD3+BC's Q term and behaviour term: IQL's and AWAC's form of the
+    # actor, which only reweights the logged actions.
+    "lvrep+awr+sa": PAIR.replace("{train}", "critic_state_action = true\nawr_temperature = 1.0\n"
+                                 + T0 + TD3),
     # The pair under the same settings, each critic with its own copy of
     # the fitted prior network and learned random features, both trained
     # by the critic's loss (`tune_prior`): the ELBO's representation
@@ -395,6 +405,9 @@ LVREP_PIPELINES = {
     "lvrep-td3bc": train_only(TD3BC),
     # The same with the actor on Q₁ alone (`actor_q1`), as d3rlpy's.
     "lvrep-td3bc+q1": train_only(TD3BC + Q1),
+    # `lvrep+awr+sa`'s actor without a model: the control for what the
+    # critic on φ does to the advantage-weighted actor.
+    "lvrep-awr": train_only('algo = "sac"\nawr_temperature = 1.0\n' + T0 + TD3),
 }
 
 

@@ -481,6 +481,8 @@ impl<'a> Run<'a> {
             target_noise: 0.0,
             target_noise_clip: 0.0,
             actor_q1: false,
+            awr_temperature: 0.0,
+            awr_max_weight: 100.0,
         };
         // The buffer keeps every step; sized up front for up to 2^20 of them.
         let rows = config.steps.min(1 << 20) as usize;

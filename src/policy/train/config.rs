@@ -92,6 +92,18 @@ pub struct TrainConfig {
     /// The actor's Q term is Q₁ alone, as TD3 (and d3rlpy's TD3+BC) have
     /// it. Default false (min(Q₁, Q₂), SAC's, the paper's).
     pub actor_q1: bool,
+    /// Above 0, the actor's loss is an advantage-weighted behaviour term
+    /// instead of the Q term (IQL's and AWAC's form of the actor, not the
+    /// paper's): α log π + mean wᵢ (ãᵢ − aᵢ)², aᵢ the logged action, with
+    /// weights wᵢ = min(exp(τ_A (Aᵢ − mean A) / sd(A)), `awr_max_weight`)
+    /// of the advantage Aᵢ = Q(sᵢ, aᵢ) − Q(sᵢ, π(sᵢ)) (no gradient; mean
+    /// and sd over the batch, so that τ_A = `awr_temperature` is free of
+    /// the reward's scale). The actor then only reweights the data's
+    /// actions; β b
+    /// reaches it through the critic's targets alone. Default 0 (off).
+    pub awr_temperature: f64,
+    /// The cap of the advantage weights. Default 100 (IQL's).
+    pub awr_max_weight: f64,
     /// `lvrep_sac`: the critics see the latent z̄(s,a) (the prior's mean,
     /// or its class probabilities) beside φ, as public LV-Rep code feeds
     /// z to a learned layer in its critic; b stays φᵀΣ⁻¹φ. Not the paper's
@@ -177,6 +189,8 @@ impl Default for TrainConfig {
             target_noise: 0.0,
             target_noise_clip: 0.5,
             actor_q1: false,
+            awr_temperature: 0.0,
+            awr_max_weight: 100.0,
             critic_latent: false,
             critic_state_action: false,
             learn_features: false,
@@ -248,6 +262,23 @@ impl TrainConfig {
         if self.bc_weight > 0.0 && self.algo == Algo::Bc {
             return bad(
                 "`bc_weight` weighs the behaviour term of `sac`'s and `lvrep_sac`'s actor; `bc` is behaviour cloning alone".into(),
+            );
+        }
+        if !(self.awr_temperature.is_finite() && self.awr_temperature >= 0.0) {
+            return bad(format!(
+                "`awr_temperature` must be ≥ 0 (got {})",
+                self.awr_temperature
+            ));
+        }
+        if !(self.awr_max_weight.is_finite() && self.awr_max_weight > 0.0) {
+            return bad(format!(
+                "`awr_max_weight` must be a positive number (got {})",
+                self.awr_max_weight
+            ));
+        }
+        if self.awr_temperature > 0.0 && (self.algo == Algo::Bc || self.bc_weight > 0.0) {
+            return bad(
+                "`awr_temperature` replaces the Q term of `sac`'s and `lvrep_sac`'s actor by a weighted behaviour term: not with `bc`, nor beside `bc_weight`'s term".into(),
             );
         }
         if !(self.penalty_weight.is_finite() && self.penalty_weight >= 0.0) {
@@ -400,6 +431,50 @@ mod tests {
         for (algo, w) in [(Algo::Bc, 0.4), (Algo::Sac, -1.0), (Algo::Sac, f64::NAN)] {
             let e = with(algo, w).validate().unwrap_err().to_string();
             assert!(e.contains("bc_weight"), "{e}");
+        }
+    }
+
+    /// The advantage weights' temperature ≥ 0 and cap > 0; the weighted
+    /// actor is refused with `bc` and beside `bc_weight`'s term.
+    #[test]
+    fn awr_fields_are_checked() {
+        let ok = TrainConfig {
+            awr_temperature: 3.0,
+            ..Default::default()
+        };
+        assert!(ok.validate().is_ok());
+        for (bad, name) in [
+            (
+                TrainConfig {
+                    awr_temperature: -1.0,
+                    ..ok.clone()
+                },
+                "awr_temperature",
+            ),
+            (
+                TrainConfig {
+                    awr_max_weight: 0.0,
+                    ..ok.clone()
+                },
+                "awr_max_weight",
+            ),
+            (
+                TrainConfig {
+                    algo: Algo::Bc,
+                    ..ok.clone()
+                },
+                "not with `bc`",
+            ),
+            (
+                TrainConfig {
+                    bc_weight: 0.4,
+                    ..ok.clone()
+                },
+                "beside `bc_weight`",
+            ),
+        ] {
+            let e = bad.validate().unwrap_err().to_string();
+            assert!(e.contains(name), "{e}");
         }
     }
 }

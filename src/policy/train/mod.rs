@@ -818,6 +818,8 @@ impl Trainer<'_> {
             target_noise: c.target_noise,
             target_noise_clip: c.target_noise_clip,
             actor_q1: c.actor_q1,
+            awr_temperature: c.awr_temperature,
+            awr_max_weight: c.awr_max_weight,
         }
     }
 

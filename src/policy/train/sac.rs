@@ -82,6 +82,11 @@ pub struct Hyper {
     pub target_noise_clip: f64,
     /// Whether the actor's Q is Q₁ alone (TD3's), not min(Q₁, Q₂).
     pub actor_q1: bool,
+    /// Above 0, the actor minimises α log π + mean wᵢ (ãᵢ − aᵢ)² instead
+    /// (`train`'s `awr_temperature`, [`advantage_weights`] with
+    /// `awr_max_weight`); `actor_b` and `bc_weight` are then unused.
+    pub awr_temperature: f64,
+    pub awr_max_weight: f64,
 }
 
 impl Hyper {
@@ -93,6 +98,18 @@ impl Hyper {
             ..*self
         }
     }
+}
+
+/// wᵢ = min(exp(τ (Aᵢ − mean A) / sd(A)), `max`) of advantages `adv`
+/// `[B, 1]`: the advantages standardised over the batch (sd floored at
+/// 1e-6, so that equal advantages weigh 1 each), no gradient.
+pub(crate) fn advantage_weights(adv: Tensor<2>, temperature: f64, max: f64) -> Result<Tensor<2>> {
+    let (var, mean) = adv.clone().var_mean(0);
+    let sd = scalar(var.sqrt().reshape([1]))?.max(1e-6);
+    Ok(((adv - mean) * (temperature / sd))
+        .exp()
+        .clamp_max(max)
+        .detach())
 }
 
 /// TD3's target policy smoothing of actions `a` in `[-1, 1]` units with
@@ -182,6 +199,7 @@ impl Sac {
         let y = (reward + b.not_done * v * hp.gamma).detach();
 
         // Critics.
+        let data_input = (hp.awr_temperature > 0.0).then(|| (x.clone(), r_hat.clone()));
         let (q1, q2) = self.critics.forward(x, r_hat);
         let q_mean = scalar(q1.clone().detach().mean())?;
         let critic_loss = (q1 - y.clone()).square().mean() + (q2 - y).square().mean();
@@ -195,24 +213,45 @@ impl Sac {
         let (actor_l, alpha_v, b_pi) = if hp.update_actor {
             let e = matrix(normals(noise, rows * ad), rows, ad, device);
             let draw = actor.sample(frame.norm(b.obs.clone()), e);
-            let (x_pi, r_pi) = input.encode(b.obs, frame.raw(draw.action.clone()), noise);
             let frozen = self.critics.frozen();
-            let b_pi = input.penalty(x_pi.clone());
-            let q_pi = if hp.actor_q1 {
-                frozen.first(x_pi, r_pi)
-            } else {
-                frozen.min(x_pi, r_pi)
+            let q = |x: Tensor<2>, r: Tensor<2>| {
+                if hp.actor_q1 {
+                    frozen.first(x, r)
+                } else {
+                    frozen.min(x, r)
+                }
             };
-            let mut actor_loss = alpha * draw.log_prob.clone() - q_pi.clone();
-            if hp.actor_b != 0.0 {
-                actor_loss = actor_loss + b_pi.clone() * hp.actor_b;
-            }
-            let mut actor_loss = actor_loss.mean();
-            if hp.bc_weight > 0.0 {
-                let scale = 1.0 / scalar(q_pi.detach().abs().mean())?.max(1e-6);
-                let bc = (draw.action.clone() - frame.unit(logged)).square().mean();
-                actor_loss = actor_loss * scale + bc * hp.bc_weight;
-            }
+            let (actor_loss, b_pi) = match data_input {
+                // The weighted behaviour term: no gradient through Q.
+                Some((x, r_hat)) => {
+                    let a_pi = frame.raw(draw.action.clone().detach());
+                    let (x_pi, r_pi) = input.encode(b.obs, a_pi, noise);
+                    let b_pi = input.penalty(x_pi.clone());
+                    let adv = (q(x, r_hat) - q(x_pi, r_pi)).detach();
+                    let w = advantage_weights(adv, hp.awr_temperature, hp.awr_max_weight)?;
+                    let bc = (draw.action.clone() - frame.unit(logged))
+                        .square()
+                        .mean_dim(1);
+                    let loss = (alpha * draw.log_prob.clone()).mean() + (w * bc).mean();
+                    (loss, b_pi)
+                }
+                None => {
+                    let (x_pi, r_pi) = input.encode(b.obs, frame.raw(draw.action.clone()), noise);
+                    let b_pi = input.penalty(x_pi.clone());
+                    let q_pi = q(x_pi, r_pi);
+                    let mut actor_loss = alpha * draw.log_prob.clone() - q_pi.clone();
+                    if hp.actor_b != 0.0 {
+                        actor_loss = actor_loss + b_pi.clone() * hp.actor_b;
+                    }
+                    let mut actor_loss = actor_loss.mean();
+                    if hp.bc_weight > 0.0 {
+                        let scale = 1.0 / scalar(q_pi.detach().abs().mean())?.max(1e-6);
+                        let bc = (draw.action.clone() - frame.unit(logged)).square().mean();
+                        actor_loss = actor_loss * scale + bc * hp.bc_weight;
+                    }
+                    (actor_loss, b_pi)
+                }
+            };
             let grads = GradientsParams::from_grads(actor_loss.backward(), &*actor);
             let actor_l = scalar(actor_loss.detach())?;
             *actor = self.actor_opt.step(hp.actor_lr, actor.clone(), grads);

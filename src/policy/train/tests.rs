@@ -812,6 +812,135 @@ fn actor_every_delays_the_actor_and_target_noise_enters() {
     }
 }
 
+/// SAC's numbers for a unit test's update of actions of `ad` dimensions:
+/// no penalty, no behaviour term, no target smoothing.
+fn hyper(ad: usize) -> sac::Hyper {
+    sac::Hyper {
+        gamma: 0.99,
+        tau: 0.005,
+        actor_lr: 3e-4,
+        critic_lr: 3e-4,
+        alpha_lr: 3e-4,
+        target_entropy: -(ad as f64),
+        reward_b: 0.0,
+        next_b: 0.0,
+        actor_b: 0.0,
+        bc_weight: 0.0,
+        update_actor: true,
+        target_noise: 0.0,
+        target_noise_clip: 0.0,
+        actor_q1: false,
+        awr_temperature: 0.0,
+        awr_max_weight: 100.0,
+    }
+}
+
+/// The advantage weights against a direct computation: exp(τ (A − mean A)
+/// / sd(A)) with the batch's (unbiased) sd, capped; equal advantages
+/// weigh 1.
+#[test]
+fn advantage_weights_are_capped_exponentials_of_scaled_advantages() {
+    let d = cpu();
+    let adv = [0.5f32, -1.0, 2.0, 0.0, 3.0];
+    let n = adv.len() as f64;
+    let mean = adv.iter().map(|&a| f64::from(a)).sum::<f64>() / n;
+    let var = adv
+        .iter()
+        .map(|&a| (f64::from(a) - mean).powi(2))
+        .sum::<f64>()
+        / (n - 1.0);
+    let (tau, max) = (2.0, 5.0);
+    let w = sac::advantage_weights(matrix(adv.to_vec(), adv.len(), 1, &d), tau, max).unwrap();
+    let got = read(w).unwrap();
+    for (&a, &g) in adv.iter().zip(&got) {
+        let want = (tau * (f64::from(a) - mean) / var.sqrt()).exp().min(max);
+        assert!(
+            (f64::from(g) - want).abs() < 1e-5 * want.max(1.0),
+            "{a}: {g} against {want}"
+        );
+    }
+    assert!(got.iter().any(|&g| g == 5.0), "the cap binds: {got:?}");
+    let flat = sac::advantage_weights(matrix(vec![1.5; 4], 4, 1, &d), tau, max).unwrap();
+    assert_eq!(read(flat).unwrap(), vec![1.0; 4]);
+}
+
+/// With `awr_temperature` the actor reweights the logged actions by their
+/// advantage: one state logged with two actions, fixed critics (no
+/// learning rate) that prefer one of them. A high temperature draws the
+/// actor's action to the preferred one, a low one leaves it at their mean,
+/// and τ = 1 puts it at the weighted mean the weights give.
+#[test]
+fn the_advantage_weighted_actor_moves_to_the_better_logged_action() {
+    let d = cpu().autodiff();
+    let (od, ad, rows) = (3, 2, 32);
+    let frame = Frame::of(
+        PolicyConfig::new(
+            od,
+            vec![16],
+            Activation::Relu,
+            vec![-1.0; ad],
+            vec![1.0; ad],
+        ),
+        &d,
+    );
+    let obs: Vec<f32> = (0..rows).flat_map(|_| [0.3f32, -0.2, 0.1]).collect();
+    let act: Vec<f32> = (0..rows)
+        .flat_map(|i| if i % 2 == 0 { [0.5f32; 2] } else { [-0.5; 2] })
+        .collect();
+    let critics = Critics::on_input(od + ad, &[16], &mut ChaCha8Rng::seed_from_u64(5), &d);
+    let input = sac::StateAction(None);
+    // Which of the two logged actions the fixed critics prefer.
+    let q_at = |a: f32| {
+        let x = matrix(vec![0.3, -0.2, 0.1, a, a], 1, od + ad, &d);
+        read(critics.min(x, matrix(vec![0.0], 1, 1, &d))).unwrap()[0]
+    };
+    let better = if q_at(0.5) > q_at(-0.5) { 0.5 } else { -0.5 };
+    let run = |temperature: f64| {
+        let mut sac = Sac::new(critics.clone(), 1e-3, &d);
+        let mut actor = ActorNet::init(od, ad, &[16], &mut ChaCha8Rng::seed_from_u64(6), &d);
+        let hp = sac::Hyper {
+            actor_lr: 1e-2,
+            critic_lr: 0.0,
+            alpha_lr: 0.0,
+            awr_temperature: temperature,
+            ..hyper(ad)
+        };
+        let mut noise = ChaCha8Rng::seed_from_u64(7);
+        for _ in 0..400 {
+            let b = Batch {
+                obs: matrix(obs.clone(), rows, od, &d),
+                act: matrix(act.clone(), rows, ad, &d),
+                reward: matrix(vec![0.0; rows], rows, 1, &d),
+                next_obs: matrix(obs.clone(), rows, od, &d),
+                not_done: matrix(vec![1.0; rows], rows, 1, &d),
+                encoded: None,
+            };
+            sac.update(&mut actor, &frame, b, &input, &hp, &mut noise, &d)
+                .expect("an update");
+        }
+        read(actor.deterministic(frame.norm(matrix(obs[..od].to_vec(), 1, od, &d)))).unwrap()
+    };
+    for a in run(5.0) {
+        assert!(
+            (a - better).abs() < 0.02,
+            "{a} against the better action {better}"
+        );
+    }
+    for a in run(1e-6) {
+        assert!(a.abs() < 0.02, "{a} against the actions' mean 0");
+    }
+    // At τ = 1 the standardised advantages are ±√((n−1)/n) (half the rows
+    // each), so the weighted mean of ±0.5 is 0.5·tanh(√((n−1)/n)).
+    let z = ((rows - 1) as f32 / rows as f32).sqrt();
+    for a in run(1.0) {
+        let want = better * z.tanh();
+        assert!(
+            (a - want).abs() < 0.02,
+            "{a} against the weighted mean {want}"
+        );
+    }
+}
+
 /// With `actor_q1` the actor follows Q₁ alone (TD3's): where Q₂ lies far
 /// above Q₁, so that min(Q₁, Q₂) is Q₁, the actor's bits after an update
 /// are those of the min; where Q₂ lies far below, they are not.
@@ -845,20 +974,9 @@ fn the_actor_on_q1_follows_q1_alone() {
             encoded: None,
         };
         let hp = sac::Hyper {
-            gamma: 0.99,
-            tau: 0.005,
-            actor_lr: 3e-4,
-            critic_lr: 3e-4,
-            alpha_lr: 3e-4,
-            target_entropy: -(ad as f64),
-            reward_b: 0.0,
-            next_b: 0.0,
-            actor_b: 0.0,
             bc_weight: 0.4,
-            update_actor: true,
-            target_noise: 0.0,
-            target_noise_clip: 0.0,
             actor_q1,
+            ..hyper(ad)
         };
         let mut noise = ChaCha8Rng::seed_from_u64(7);
         let input = sac::StateAction(None);
