@@ -859,7 +859,7 @@ fn advantage_weights_are_capped_exponentials_of_scaled_advantages() {
             "{a}: {g} against {want}"
         );
     }
-    assert!(got.iter().any(|&g| g == 5.0), "the cap binds: {got:?}");
+    assert!(got.contains(&5.0), "the cap binds: {got:?}");
     let flat = sac::advantage_weights(matrix(vec![1.5; 4], 4, 1, &d), tau, max).unwrap();
     assert_eq!(read(flat).unwrap(), vec![1.0; 4]);
 }
