@@ -285,13 +285,13 @@ fn write_outputs(
 /// does not apply.
 fn curve_csv(curve: &[CurveRow]) -> String {
     let mut s = String::from(
-        "step,seconds,loss,actor_loss,alpha,q_mean,b_data,b_policy,latent_elbo,eval_return,eval_return_std,eval_score\n",
+        "step,seconds,loss,actor_loss,alpha,q_mean,b_data,b_policy,latent_elbo,awr_share,eval_return,eval_return_std,eval_score\n",
     );
     let f = |v: Option<f64>| v.map_or(String::new(), |x| x.to_string());
     for r in curve {
         let e = r.eval;
         s += &format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.step,
             r.seconds,
             r.loss,
@@ -301,6 +301,7 @@ fn curve_csv(curve: &[CurveRow]) -> String {
             f(r.b_data),
             f(r.b_policy),
             f(r.latent_elbo),
+            f(r.awr_share),
             f(e.map(|e| e.return_mean)),
             f(e.map(|e| e.return_std)),
             f(e.and_then(|e| e.normalized_score)),

@@ -625,7 +625,7 @@ impl<'a> Run<'a> {
                 (losses, elbo)
             }
         };
-        let [critic, actor_l, alpha, q, bonus, _] = losses;
+        let [critic, actor_l, alpha, q, bonus, _, _] = losses;
         if !critic.is_finite() {
             return Err(train::Error::Diverged {
                 step: self.step,

@@ -128,6 +128,10 @@ pub struct CurveRow {
     pub b_policy: Option<f64>,
     /// With `feature_updates_per_step` > 0: the latent model's mean ELBO.
     pub latent_elbo: Option<f64>,
+    /// With `awr_temperature` > 0: the mean share of a batch's rows that
+    /// the advantage weights effectively keep, (Σw)² / (B Σw²) (1: equal
+    /// weights; 1/B: one row).
+    pub awr_share: Option<f64>,
     pub eval: Option<EvalPoint>,
 }
 
@@ -456,18 +460,18 @@ pub(crate) fn scalar(t: Tensor<1>) -> Result<f64> {
 #[derive(Default)]
 struct Window {
     n: f64,
-    sums: [f64; 7],
+    sums: [f64; 8],
 }
 
 impl Window {
-    fn add(&mut self, v: [f64; 7]) {
+    fn add(&mut self, v: [f64; 8]) {
         self.n += 1.0;
         for (s, x) in self.sums.iter_mut().zip(v) {
             *s += x;
         }
     }
 
-    fn take(&mut self) -> [f64; 7] {
+    fn take(&mut self) -> [f64; 8] {
         let n = self.n.max(1.0);
         let out = self.sums.map(|s| s / n);
         *self = Window::default();
@@ -723,6 +727,7 @@ impl Trainer<'_> {
             b_data: some(v[4]),
             b_policy: some(v[5]),
             latent_elbo: v[6].is_finite().then_some(v[6]),
+            awr_share: v[7].is_finite().then_some(v[7]),
             eval,
         };
         let mut msg = if sac {
@@ -793,7 +798,7 @@ impl Trainer<'_> {
             let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
             let l = scalar(loss.detach())?;
             self.actor = opt.step(c.actor_lr, self.actor.clone(), grads);
-            window.add([l, 0.0, 0.0, 0.0, 0.0, 0.0, f64::NAN]);
+            window.add([l, 0.0, 0.0, 0.0, 0.0, 0.0, f64::NAN, f64::NAN]);
             self.after_step(s, &mut window, false, &mut curve, &mut best, task, started)?;
         }
         self.finish(curve, best, started)
@@ -873,9 +878,9 @@ impl Trainer<'_> {
             if interrupted() {
                 return Err(Error::Interrupted);
             }
-            let [critic, actor, alpha, q, ..] =
+            let [critic, actor, alpha, q, .., share] =
                 self.sac_update(&mut learner, &input, &hp.at(s, c), c.batch_size)?;
-            window.add([critic, actor, alpha, q, 0.0, 0.0, f64::NAN]);
+            window.add([critic, actor, alpha, q, 0.0, 0.0, f64::NAN, share]);
             self.after_step(s, &mut window, true, &mut curve, &mut best, task, started)?;
         }
         self.finish(curve, best, started)
@@ -979,9 +984,9 @@ impl Trainer<'_> {
                     None => self.rollout(&f, model, &mut rollout_rng)?,
                 }
             }
-            let [critic, actor, alpha, q, b_data, b_pi] =
+            let [critic, actor, alpha, q, b_data, b_pi, share] =
                 self.sac_update(&mut learner, &f, &hp.at(s, c), real_rows)?;
-            window.add([critic, actor, alpha, q, b_data, b_pi, latent_elbo]);
+            window.add([critic, actor, alpha, q, b_data, b_pi, latent_elbo, share]);
             self.after_step(s, &mut window, true, &mut curve, &mut best, task, started)?;
         }
         self.finish(curve, best, started)

@@ -112,6 +112,15 @@ pub(crate) fn advantage_weights(adv: Tensor<2>, temperature: f64, max: f64) -> R
         .detach())
 }
 
+/// (Σw)² / (B Σw²) of weights `w` `[B, 1]`: the share of the batch's rows
+/// they effectively keep, 1 for equal weights, 1/B for one row alone.
+pub(crate) fn effective_share(w: Tensor<2>) -> Result<f64> {
+    let rows = w.dims()[0] as f64;
+    let sum = scalar(w.clone().sum())?;
+    let squares = scalar(w.square().sum())?;
+    Ok(sum * sum / (rows * squares))
+}
+
 /// TD3's target policy smoothing of actions `a` in `[-1, 1]` units with
 /// standard normals `eps`: clip(a + clip(std·ε, ±clip), ±1).
 pub(crate) fn smoothed(a: Tensor<2>, eps: Tensor<2>, std: f64, clip: f64) -> Tensor<2> {
@@ -120,8 +129,10 @@ pub(crate) fn smoothed(a: Tensor<2>, eps: Tensor<2>, std: f64, clip: f64) -> Ten
 
 /// The means of one update: critic loss (per critic), actor loss, α after
 /// the update, mean Q₁ of the batch, mean b at the batch's and at the
-/// policy's actions.
-pub type Losses = [f64; 6];
+/// policy's actions, and with the advantage-weighted actor the weights'
+/// effective sample size over the batch's rows ([`effective_share`]; NaN
+/// without).
+pub type Losses = [f64; 7];
 
 /// The learner's state besides the actor: critics, their targets, log α and
 /// the three Adam optimisers.
@@ -146,7 +157,7 @@ impl Sac {
             actor_opt: FusedAdam::default().init(),
             critic_opt: FusedAdam::default().init(),
             alpha_opt: FusedAdam::default().init(),
-            last: [f64::NAN; 6],
+            last: [f64::NAN; 7],
         }
     }
 
@@ -210,7 +221,7 @@ impl Sac {
             .step(hp.critic_lr, self.critics.clone(), grads);
 
         // Actor and temperature, unless this update skips them.
-        let (actor_l, alpha_v, b_pi) = if hp.update_actor {
+        let (actor_l, alpha_v, b_pi, share) = if hp.update_actor {
             let e = matrix(normals(noise, rows * ad), rows, ad, device);
             let draw = actor.sample(frame.norm(b.obs.clone()), e);
             let frozen = self.critics.frozen();
@@ -221,7 +232,7 @@ impl Sac {
                     frozen.min(x, r)
                 }
             };
-            let (actor_loss, b_pi) = match data_input {
+            let (actor_loss, b_pi, share) = match data_input {
                 // The weighted behaviour term: no gradient through Q.
                 Some((x, r_hat)) => {
                     let a_pi = frame.raw(draw.action.clone().detach());
@@ -229,11 +240,12 @@ impl Sac {
                     let b_pi = input.penalty(x_pi.clone());
                     let adv = (q(x, r_hat) - q(x_pi, r_pi)).detach();
                     let w = advantage_weights(adv, hp.awr_temperature, hp.awr_max_weight)?;
+                    let share = effective_share(w.clone())?;
                     let bc = (draw.action.clone() - frame.unit(logged))
                         .square()
                         .mean_dim(1);
                     let loss = (alpha * draw.log_prob.clone()).mean() + (w * bc).mean();
-                    (loss, b_pi)
+                    (loss, b_pi, share)
                 }
                 None => {
                     let (x_pi, r_pi) = input.encode(b.obs, frame.raw(draw.action.clone()), noise);
@@ -249,7 +261,7 @@ impl Sac {
                         let bc = (draw.action.clone() - frame.unit(logged)).square().mean();
                         actor_loss = actor_loss * scale + bc * hp.bc_weight;
                     }
-                    (actor_loss, b_pi)
+                    (actor_loss, b_pi, f64::NAN)
                 }
             };
             let grads = GradientsParams::from_grads(actor_loss.backward(), &*actor);
@@ -269,10 +281,11 @@ impl Sac {
                 actor_l,
                 scalar(self.log_alpha.value.val().exp().detach())?,
                 scalar(b_pi.detach().mean())?,
+                share,
             )
         } else {
-            let [_, actor_l, alpha_v, _, _, b_pi] = self.last;
-            (actor_l, alpha_v, b_pi)
+            let [_, actor_l, alpha_v, _, _, b_pi, share] = self.last;
+            (actor_l, alpha_v, b_pi, share)
         };
 
         self.target = self.target.clone().soft_update(&self.critics, hp.tau);
@@ -283,6 +296,7 @@ impl Sac {
             q_mean,
             scalar(b_data.mean())?,
             b_pi,
+            share,
         ];
         Ok(self.last)
     }

@@ -812,6 +812,40 @@ fn actor_every_delays_the_actor_and_target_noise_enters() {
     }
 }
 
+/// The advantage-weighted actor (`sac` and `lvrep_sac`): the same seed
+/// gives the same bits, another does not, and every curve row logs the
+/// weights' effective share of the batch, in (0, 1]; without it, none.
+#[test]
+fn the_advantage_weighted_actor_repeats_and_logs_its_weights_share() {
+    let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
+    let meta = no_env_meta(&data);
+    let inputs = Inputs {
+        data: &data,
+        meta: &meta,
+        lvrep: Some((&model, &penalty)),
+    };
+    for algo in [Algo::Sac, Algo::LvrepSac] {
+        let run = |seed, awr_temperature| {
+            let config = TrainConfig {
+                awr_temperature,
+                ..tiny_config(algo, Pessimism::PenalisedBootstrap, seed)
+            };
+            train(&inputs, &config, &NoProgress).unwrap()
+        };
+        let (a, b, c) = (run(3, 1.0), run(3, 1.0), run(4, 1.0));
+        assert_eq!(bits(&a.last), bits(&b.last), "{algo:?}");
+        assert_ne!(bits(&a.last), bits(&c.last), "{algo:?}");
+        assert!(
+            a.curve
+                .iter()
+                .all(|r| r.awr_share.is_some_and(|x| x > 0.0 && x <= 1.0)),
+            "{algo:?}: {:?}",
+            a.curve
+        );
+        assert!(run(3, 0.0).curve.iter().all(|r| r.awr_share.is_none()));
+    }
+}
+
 /// SAC's numbers for a unit test's update of actions of `ad` dimensions:
 /// no penalty, no behaviour term, no target smoothing.
 fn hyper(ad: usize) -> sac::Hyper {
@@ -837,7 +871,7 @@ fn hyper(ad: usize) -> sac::Hyper {
 
 /// The advantage weights against a direct computation: exp(τ (A − mean A)
 /// / sd(A)) with the batch's (unbiased) sd, capped; equal advantages
-/// weigh 1.
+/// weigh 1. And the share of the rows that weights keep.
 #[test]
 fn advantage_weights_are_capped_exponentials_of_scaled_advantages() {
     let d = cpu();
@@ -862,6 +896,11 @@ fn advantage_weights_are_capped_exponentials_of_scaled_advantages() {
     assert!(got.contains(&5.0), "the cap binds: {got:?}");
     let flat = sac::advantage_weights(matrix(vec![1.5; 4], 4, 1, &d), tau, max).unwrap();
     assert_eq!(read(flat).unwrap(), vec![1.0; 4]);
+    // Their effective share of the rows, (Σw)² / (B Σw²).
+    let share = |w: Vec<f32>| sac::effective_share(matrix(w.clone(), w.len(), 1, &d)).unwrap();
+    assert_eq!(share(vec![2.0; 4]), 1.0);
+    assert_eq!(share(vec![1.0, 0.0, 0.0, 0.0]), 0.25);
+    assert!((share(vec![3.0, 1.0]) - 0.8).abs() < 1e-12);
 }
 
 /// With `awr_temperature` the actor reweights the logged actions by their
