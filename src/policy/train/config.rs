@@ -99,8 +99,8 @@ pub struct TrainConfig {
     /// of the advantage Aᵢ = Q(sᵢ, aᵢ) − Q(sᵢ, π(sᵢ)) (no gradient; mean
     /// and sd over the batch, so that τ_A = `awr_temperature` is free of
     /// the reward's scale). The actor then only reweights the data's
-    /// actions; β b
-    /// reaches it through the critic's targets alone. Default 0 (off).
+    /// actions; β b reaches it through the critic's targets alone.
+    /// Default 0 (off).
     pub awr_temperature: f64,
     /// The cap of the advantage weights. Default 100 (IQL's).
     pub awr_max_weight: f64,

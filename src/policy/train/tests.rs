@@ -846,6 +846,21 @@ fn the_advantage_weighted_actor_repeats_and_logs_its_weights_share() {
     }
 }
 
+/// The frame of an actor with one hidden layer of 16 on `od` observations
+/// and `ad` actions in [−1, 1] (so raw actions are unit actions).
+fn unit_frame(od: usize, ad: usize, d: &Device) -> Frame {
+    Frame::of(
+        PolicyConfig::new(
+            od,
+            vec![16],
+            Activation::Relu,
+            vec![-1.0; ad],
+            vec![1.0; ad],
+        ),
+        d,
+    )
+}
+
 /// SAC's numbers for a unit test's update of actions of `ad` dimensions:
 /// no penalty, no behaviour term, no target smoothing.
 fn hyper(ad: usize) -> sac::Hyper {
@@ -912,16 +927,7 @@ fn advantage_weights_are_capped_exponentials_of_scaled_advantages() {
 fn the_advantage_weighted_actor_moves_to_the_better_logged_action() {
     let d = cpu().autodiff();
     let (od, ad, rows) = (3, 2, 32);
-    let frame = Frame::of(
-        PolicyConfig::new(
-            od,
-            vec![16],
-            Activation::Relu,
-            vec![-1.0; ad],
-            vec![1.0; ad],
-        ),
-        &d,
-    );
+    let frame = unit_frame(od, ad, &d);
     let obs: Vec<f32> = (0..rows).flat_map(|_| [0.3f32, -0.2, 0.1]).collect();
     let act: Vec<f32> = (0..rows)
         .flat_map(|i| if i % 2 == 0 { [0.5f32; 2] } else { [-0.5; 2] })
@@ -987,16 +993,7 @@ fn the_advantage_weighted_actor_moves_to_the_better_logged_action() {
 fn the_actor_on_q1_follows_q1_alone() {
     let d = cpu().autodiff();
     let (od, ad, rows) = (3, 2, 32);
-    let frame = Frame::of(
-        PolicyConfig::new(
-            od,
-            vec![16],
-            Activation::Relu,
-            vec![-1.0; ad],
-            vec![1.0; ad],
-        ),
-        &d,
-    );
+    let frame = unit_frame(od, ad, &d);
     let run = |shift: f32, actor_q1: bool| {
         let mut critics = Critics::on_input(od + ad, &[16], &mut ChaCha8Rng::seed_from_u64(5), &d);
         let last = critics.q2.mlp.layers.last_mut().expect("a layer");
