@@ -325,6 +325,8 @@ TD3BC = 'algo = "sac"\nbc_weight = 0.4\n' + T0 + TD3
 # and its pipeline, which the variants change in one place each.
 SA = "bc_weight = 0.4\ncritic_state_action = true\n"
 PAIR_SA = PAIR.replace("{train}", SA + T0 + TD3)
+# The advantage-weighted actor (`lvrep+awr+sa`, `lvrep-awr`, below).
+AWR = "awr_temperature = 1.0\n"
 
 
 def sa_with(model):
@@ -381,11 +383,10 @@ LVREP_PIPELINES = {
     "lvrep+td3bc+sa+z64": sa_with("latent_dim = 64\n").replace("length_scale = 16.0\n",
                                                                 "length_scale = 8.0\n"),
     # `+sa` with the advantage-weighted actor (`awr_temperature` 1, the
-    # advantage in units of its batch's sd; not the paper's actor) in place
-    # of TD3+BC's Q term and behaviour term: IQL's and AWAC's form of the
-    # actor, which only reweights the logged actions.
-    "lvrep+awr+sa": PAIR.replace("{train}", "critic_state_action = true\nawr_temperature = 1.0\n"
-                                 + T0 + TD3),
+    # advantage standardised over its batch; not the paper's actor) in
+    # place of TD3+BC's Q term and behaviour term: IQL's and AWAC's form of
+    # the actor, which only reweights the logged actions.
+    "lvrep+awr+sa": PAIR_SA.replace("bc_weight = 0.4\n", AWR),
     # The pair under the same settings, each critic with its own copy of
     # the fitted prior network and learned random features, both trained
     # by the critic's loss (`tune_prior`): the ELBO's representation
@@ -407,7 +408,7 @@ LVREP_PIPELINES = {
     "lvrep-td3bc+q1": train_only(TD3BC + Q1),
     # `lvrep+awr+sa`'s actor without a model: the control for what the
     # critic on φ does to the advantage-weighted actor.
-    "lvrep-awr": train_only('algo = "sac"\nawr_temperature = 1.0\n' + T0 + TD3),
+    "lvrep-awr": train_only(TD3BC.replace("bc_weight = 0.4\n", AWR)),
 }
 
 

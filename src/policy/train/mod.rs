@@ -804,30 +804,6 @@ impl Trainer<'_> {
         self.finish(curve, best, started)
     }
 
-    /// The update's numbers; `bootstrap`: the penalised bootstrap's β.
-    fn hyper(&self, bootstrap: bool) -> sac::Hyper {
-        let c = self.config;
-        let beta = if bootstrap { c.penalty_weight } else { 0.0 };
-        sac::Hyper {
-            gamma: c.gamma,
-            tau: c.tau,
-            actor_lr: c.actor_lr,
-            critic_lr: c.critic_lr,
-            alpha_lr: c.alpha_lr,
-            target_entropy: c.target_entropy.unwrap_or(-(self.real.act_dim as f64)),
-            reward_b: -beta,
-            next_b: -beta,
-            actor_b: beta,
-            bc_weight: c.bc_weight,
-            update_actor: true,
-            target_noise: c.target_noise,
-            target_noise_clip: c.target_noise_clip,
-            actor_q1: c.actor_q1,
-            awr_temperature: c.awr_temperature,
-            awr_max_weight: c.awr_max_weight,
-        }
-    }
-
     /// One SAC update on a batch of `real_rows` dataset rows (the rest from
     /// the model buffer).
     fn sac_update(
@@ -871,7 +847,7 @@ impl Trainer<'_> {
             &self.device,
         );
         let mut learner = Sac::new(critics, c.init_temperature, &self.device);
-        let hp = self.hyper(false);
+        let hp = sac::Hyper::of(c, self.real.act_dim, false);
         let input = sac::StateAction(Some(self.frame.clone()));
         let (mut curve, mut best, mut window) = (Vec::new(), None, Window::default());
         for s in 1..=c.steps {
@@ -931,7 +907,7 @@ impl Trainer<'_> {
             ),
         };
         let mut learner = Sac::new(critics, c.init_temperature, &self.device);
-        let hp = self.hyper(c.pessimism == Pessimism::PenalisedBootstrap);
+        let hp = sac::Hyper::of(c, ad, c.pessimism == Pessimism::PenalisedBootstrap);
         let rollouts = c.pessimism == Pessimism::ModelRollouts;
         if rollouts {
             self.model_buffer = Some(Table::ring(self.real.obs_dim, ad, c.model_buffer));

@@ -90,6 +90,30 @@ pub struct Hyper {
 }
 
 impl Hyper {
+    /// `train`'s numbers of config `c` for actions of `act_dim`
+    /// dimensions; `bootstrap`: the penalised bootstrap's β (else none).
+    pub fn of(c: &super::TrainConfig, act_dim: usize, bootstrap: bool) -> Hyper {
+        let beta = if bootstrap { c.penalty_weight } else { 0.0 };
+        Hyper {
+            gamma: c.gamma,
+            tau: c.tau,
+            actor_lr: c.actor_lr,
+            critic_lr: c.critic_lr,
+            alpha_lr: c.alpha_lr,
+            target_entropy: c.target_entropy.unwrap_or(-(act_dim as f64)),
+            reward_b: -beta,
+            next_b: -beta,
+            actor_b: beta,
+            bc_weight: c.bc_weight,
+            update_actor: true,
+            target_noise: c.target_noise,
+            target_noise_clip: c.target_noise_clip,
+            actor_q1: c.actor_q1,
+            awr_temperature: c.awr_temperature,
+            awr_max_weight: c.awr_max_weight,
+        }
+    }
+
     /// These numbers at step `s` (from 1) of `train`: the actor is updated
     /// at steps 1, 1 + `actor_every`, ….
     pub fn at(&self, s: u64, c: &super::TrainConfig) -> Hyper {

@@ -862,26 +862,10 @@ fn unit_frame(od: usize, ad: usize, d: &Device) -> Frame {
 }
 
 /// SAC's numbers for a unit test's update of actions of `ad` dimensions:
-/// no penalty, no behaviour term, no target smoothing.
+/// `train`'s defaults, so no penalty, no behaviour term, no target
+/// smoothing.
 fn hyper(ad: usize) -> sac::Hyper {
-    sac::Hyper {
-        gamma: 0.99,
-        tau: 0.005,
-        actor_lr: 3e-4,
-        critic_lr: 3e-4,
-        alpha_lr: 3e-4,
-        target_entropy: -(ad as f64),
-        reward_b: 0.0,
-        next_b: 0.0,
-        actor_b: 0.0,
-        bc_weight: 0.0,
-        update_actor: true,
-        target_noise: 0.0,
-        target_noise_clip: 0.0,
-        actor_q1: false,
-        awr_temperature: 0.0,
-        awr_max_weight: 100.0,
-    }
+    sac::Hyper::of(&TrainConfig::default(), ad, false)
 }
 
 /// The advantage weights against a direct computation: exp(τ (A − mean A)
