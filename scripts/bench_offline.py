@@ -68,7 +68,9 @@ settings, the critic on (s, a)). `lvrep-td3bc`:
 lvrep's SAC set up as TD3+BC (LVREP_PIPELINES), the check of lvrep's actor and
 critic machinery against d3rlpy's TD3+BC (not a peer in the speed ratio);
 `lvrep-td3bc+q1` the same with the actor on Q₁ alone, as d3rlpy's;
-`lvrep-awr` the same with `lvrep+awr+sa`'s advantage-weighted actor.
+`lvrep-awr` the same with `lvrep+awr+sa`'s advantage-weighted actor;
+`lvrep-iql` lvrep's IQL (`lvrep+iql+sa`'s training without a model), the
+check of its expectile critic against d3rlpy's IQL.
 """
 
 import argparse
@@ -327,6 +329,10 @@ SA = "bc_weight = 0.4\ncritic_state_action = true\n"
 PAIR_SA = PAIR.replace("{train}", SA + T0 + TD3)
 # The advantage-weighted actor (`lvrep+awr+sa`, `lvrep-awr`, below).
 AWR = "awr_temperature = 1.0\n"
+# IQL's in-sample training (`lvrep+iql+sa`, `lvrep-iql`, below): that
+# actor under the expectile critic at IQL's τ = 0.7, the actor updated at
+# every step (IQL's), the temperature near 0.
+IQL = AWR + "value_expectile = 0.7\n" + T0
 
 
 def sa_with(model):
@@ -387,6 +393,11 @@ LVREP_PIPELINES = {
     # place of TD3+BC's Q term and behaviour term: IQL's and AWAC's form of
     # the actor, which only reweights the logged actions.
     "lvrep+awr+sa": PAIR_SA.replace("bc_weight = 0.4\n", AWR),
+    # The pair's model and penalty under IQL's training: the critics on
+    # [φ, s, a] at the data's actions only, their targets r − β b(s,a) +
+    # γ V(s′) with V the expectile critic, the advantage-weighted actor on
+    # min Q̄(s,a) − V(s). No φ of a policy action is computed.
+    "lvrep+iql+sa": PAIR.replace("{train}", "critic_state_action = true\n" + IQL),
     # The pair under the same settings, each critic with its own copy of
     # the fitted prior network and learned random features, both trained
     # by the critic's loss (`tune_prior`): the ELBO's representation
@@ -409,6 +420,9 @@ LVREP_PIPELINES = {
     # `lvrep+awr+sa`'s actor without a model: the control for what the
     # critic on φ does to the advantage-weighted actor.
     "lvrep-awr": train_only(TD3BC.replace("bc_weight = 0.4\n", AWR)),
+    # `lvrep+iql+sa`'s training without a model: lvrep's IQL, the critic
+    # on (s, a).
+    "lvrep-iql": train_only('algo = "sac"\n' + IQL),
 }
 
 

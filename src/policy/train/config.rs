@@ -96,7 +96,8 @@ pub struct TrainConfig {
     /// instead of the Q term (IQL's and AWAC's form of the actor, not the
     /// paper's): α log π + mean wᵢ (ãᵢ − aᵢ)², aᵢ the logged action, with
     /// weights wᵢ = min(exp(τ_A (Aᵢ − mean A) / sd(A)), `awr_max_weight`)
-    /// of the advantage Aᵢ = Q(sᵢ, aᵢ) − Q(sᵢ, π(sᵢ)) (no gradient; mean
+    /// of the advantage Aᵢ = Q(sᵢ, aᵢ) − Q(sᵢ, π(sᵢ)) (min Q̄(sᵢ, aᵢ) −
+    /// V(sᵢ) under `value_expectile`; no gradient; mean
     /// and sd over the batch, so that τ_A = `awr_temperature` is free of
     /// the reward's scale). The actor then only reweights the data's
     /// actions; β b reaches it through the critic's targets alone.
@@ -104,6 +105,16 @@ pub struct TrainConfig {
     pub awr_temperature: f64,
     /// The cap of the advantage weights. Default 100 (IQL's).
     pub awr_max_weight: f64,
+    /// Above 0 (below 1), IQL's in-sample critic under the
+    /// advantage-weighted actor: a state-value network V(s) (on
+    /// `critic_hidden`, at `critic_lr`) fitted by the expectile loss
+    /// mean |τ − 1(u < 0)| u², u = min Q̄(s,a) − V(s), to the target
+    /// critics at the data's own actions; the critics' targets r +
+    /// γ(1−d) V(s′) (with `pessimism = "penalised_bootstrap"`, r − β b(s,a));
+    /// and the actor's advantage min Q̄(s,a) − V(s). No critic then reads
+    /// a policy action. Needs `awr_temperature`. Default 0 (off: SAC's
+    /// targets).
+    pub value_expectile: f64,
     /// `lvrep_sac`: the critics see the latent z̄(s,a) (the prior's mean,
     /// or its class probabilities) beside φ, as public LV-Rep code feeds
     /// z to a learned layer in its critic; b stays φᵀΣ⁻¹φ. Not the paper's
@@ -191,6 +202,7 @@ impl Default for TrainConfig {
             actor_q1: false,
             awr_temperature: 0.0,
             awr_max_weight: 100.0,
+            value_expectile: 0.0,
             critic_latent: false,
             critic_state_action: false,
             learn_features: false,
@@ -279,6 +291,17 @@ impl TrainConfig {
         if self.awr_temperature > 0.0 && (self.algo == Algo::Bc || self.bc_weight > 0.0) {
             return bad(
                 "`awr_temperature` replaces the Q term of `sac`'s and `lvrep_sac`'s actor by a weighted behaviour term: not with `bc`, nor beside `bc_weight`'s term".into(),
+            );
+        }
+        if !(0.0..1.0).contains(&self.value_expectile) {
+            return bad(format!(
+                "`value_expectile` must be in [0, 1) (got {})",
+                self.value_expectile
+            ));
+        }
+        if self.value_expectile > 0.0 && self.awr_temperature == 0.0 {
+            return bad(
+                "`value_expectile`'s critic never reads a policy action, so it needs the advantage-weighted actor: set `awr_temperature` too".into(),
             );
         }
         if !(self.penalty_weight.is_finite() && self.penalty_weight >= 0.0) {
@@ -435,7 +458,8 @@ mod tests {
     }
 
     /// The advantage weights' temperature ≥ 0 and cap > 0; the weighted
-    /// actor is refused with `bc` and beside `bc_weight`'s term.
+    /// actor is refused with `bc` and beside `bc_weight`'s term. The
+    /// expectile is in [0, 1) and needs the weighted actor.
     #[test]
     fn awr_fields_are_checked() {
         let ok = TrainConfig {
@@ -443,6 +467,11 @@ mod tests {
             ..Default::default()
         };
         assert!(ok.validate().is_ok());
+        let in_sample = TrainConfig {
+            value_expectile: 0.7,
+            ..ok.clone()
+        };
+        assert!(in_sample.validate().is_ok());
         for (bad, name) in [
             (
                 TrainConfig {
@@ -471,6 +500,27 @@ mod tests {
                     ..ok.clone()
                 },
                 "beside `bc_weight`",
+            ),
+            (
+                TrainConfig {
+                    value_expectile: 1.0,
+                    ..ok.clone()
+                },
+                "`value_expectile` must be in [0, 1)",
+            ),
+            (
+                TrainConfig {
+                    value_expectile: f64::NAN,
+                    ..ok.clone()
+                },
+                "`value_expectile` must be in [0, 1)",
+            ),
+            (
+                TrainConfig {
+                    awr_temperature: 0.0,
+                    ..in_sample.clone()
+                },
+                "set `awr_temperature` too",
             ),
         ] {
             let e = bad.validate().unwrap_err().to_string();

@@ -36,7 +36,7 @@ use serde::{Deserialize, Serialize};
 
 pub use config::{Algo, Pessimism, TrainConfig};
 use features::{Encoded, FeatureMap};
-use nets::{ActorNet, Critics, TunedPrior};
+use nets::{ActorNet, Critics, TunedPrior, ValueNet};
 use sac::Sac;
 
 use crate::dataset::{DatasetMeta, Transitions};
@@ -163,6 +163,7 @@ mod stream {
     pub const ROLLOUT: u64 = 4;
     pub const CRITIC_INIT: u64 = 5;
     pub const LATENT: u64 = 6;
+    pub const VALUE_INIT: u64 = 7;
 }
 
 pub(crate) fn rng(seed: u64, stream: u64) -> ChaCha8Rng {
@@ -725,7 +726,7 @@ impl Trainer<'_> {
             alpha: some(v[2]),
             q_mean: some(v[3]),
             b_data: some(v[4]),
-            b_policy: some(v[5]),
+            b_policy: some(v[5]).filter(|b| b.is_finite()),
             latent_elbo: v[6].is_finite().then_some(v[6]),
             awr_share: v[7].is_finite().then_some(v[7]),
             eval,
@@ -832,6 +833,24 @@ impl Trainer<'_> {
         )
     }
 
+    /// The learner of `critics`, with the expectile critic when the config
+    /// asks for it (its weights from their own stream).
+    fn learner(&self, critics: Critics) -> Sac {
+        let c = self.config;
+        let sac = Sac::new(critics, c.init_temperature, &self.device);
+        if c.value_expectile > 0.0 {
+            let mut r = rng(c.seed, stream::VALUE_INIT);
+            sac.with_value(ValueNet::init(
+                self.real.obs_dim,
+                &c.critic_hidden,
+                &mut r,
+                &self.device,
+            ))
+        } else {
+            sac
+        }
+    }
+
     /// `sac`: the critics on (s, a), no model, no penalty.
     fn plain_sac(
         &mut self,
@@ -846,7 +865,7 @@ impl Trainer<'_> {
             &mut rng(c.seed, stream::CRITIC_INIT),
             &self.device,
         );
-        let mut learner = Sac::new(critics, c.init_temperature, &self.device);
+        let mut learner = self.learner(critics);
         let hp = sac::Hyper::of(c, self.real.act_dim, false);
         let input = sac::StateAction(Some(self.frame.clone()));
         let (mut curve, mut best, mut window) = (Vec::new(), None, Window::default());
@@ -854,9 +873,9 @@ impl Trainer<'_> {
             if interrupted() {
                 return Err(Error::Interrupted);
             }
-            let [critic, actor, alpha, q, .., share] =
+            let [critic, actor, alpha, q, b_data, b_pi, share] =
                 self.sac_update(&mut learner, &input, &hp.at(s, c), c.batch_size)?;
-            window.add([critic, actor, alpha, q, 0.0, 0.0, f64::NAN, share]);
+            window.add([critic, actor, alpha, q, b_data, b_pi, f64::NAN, share]);
             self.after_step(s, &mut window, true, &mut curve, &mut best, task, started)?;
         }
         self.finish(curve, best, started)
@@ -906,7 +925,7 @@ impl Trainer<'_> {
                 &self.device,
             ),
         };
-        let mut learner = Sac::new(critics, c.init_temperature, &self.device);
+        let mut learner = self.learner(critics);
         let hp = sac::Hyper::of(c, ad, c.pessimism == Pessimism::PenalisedBootstrap);
         let rollouts = c.pessimism == Pessimism::ModelRollouts;
         if rollouts {

@@ -3,7 +3,8 @@
 //! and the twin critics, on φ (DESIGN.md 2.4):
 //! Q(s,a) = w₀ r̂(s,a) + w₁ᵀφ(s,a) + MLP(φ(s,a)), where MLP is
 //! `critic_hidden` ReLU layers and a scalar output (with one hidden layer it
-//! is the paper's w₂ᵀσ(W₃ᵀφ)), or on (s, a) for plain SAC (the MLP alone). Weights start as PyTorch's `nn.Linear`
+//! is the paper's w₂ᵀσ(W₃ᵀφ)), or on (s, a) for plain SAC (the MLP alone);
+//! and the expectile critic's V(s). Weights start as PyTorch's `nn.Linear`
 //! default, drawn from the run's seeded generator.
 
 use std::collections::BTreeMap;
@@ -363,6 +364,26 @@ impl Critics {
             q2: q(self.q2, &online.q2),
         }
         .no_grad()
+    }
+}
+
+/// V(s) of the expectile critic (`train`'s `value_expectile`): `hidden`
+/// ReLU layers and a scalar output on the normalised state.
+#[derive(Module, Debug)]
+pub struct ValueNet {
+    pub mlp: Mlp,
+}
+
+impl ValueNet {
+    pub fn init(obs_dim: usize, hidden: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
+        ValueNet {
+            mlp: net::mlp(rng, &net::widths(obs_dim, hidden, Some(1)), device),
+        }
+    }
+
+    /// V `[B, 1]` of normalised states `[B, obs_dim]`.
+    pub fn forward(&self, obs_n: Tensor<2>) -> Tensor<2> {
+        self.mlp.forward(obs_n, false)
     }
 }
 

@@ -3,13 +3,14 @@
 //! targets carry the penalty b, and by `online` (and `train`'s plain
 //! `sac`), whose critics read (s, a).
 //! What the critics read is a [`CriticInput`]; everything else is the same
-//! code.
+//! code. With an expectile critic (IQL's in-sample targets, [`Value`]) the
+//! critics read the batch's own actions only.
 
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 
-use super::nets::{ActorNet, Critics, LogAlpha};
+use super::nets::{ActorNet, Critics, LogAlpha, ValueNet};
 use super::{Batch, Frame, Result, normals, scalar};
 use crate::model::elbo::matrix;
 use crate::optim::FusedAdam;
@@ -87,6 +88,9 @@ pub struct Hyper {
     /// `awr_max_weight`); `actor_b` and `bc_weight` are then unused.
     pub awr_temperature: f64,
     pub awr_max_weight: f64,
+    /// With a [`Value`] in the learner: its expectile (`train`'s
+    /// `value_expectile`).
+    pub value_expectile: f64,
 }
 
 impl Hyper {
@@ -111,6 +115,7 @@ impl Hyper {
             actor_q1: c.actor_q1,
             awr_temperature: c.awr_temperature,
             awr_max_weight: c.awr_max_weight,
+            value_expectile: c.value_expectile,
         }
     }
 
@@ -136,6 +141,14 @@ pub(crate) fn advantage_weights(adv: Tensor<2>, temperature: f64, max: f64) -> R
         .detach())
 }
 
+/// IQL's expectile loss mean |τ − 1(u < 0)| u² of residuals u `[B, 1]`
+/// (target − V): above τ = ½ it weighs the residuals above V more, so that
+/// V tends to an upper expectile of the targets.
+pub(crate) fn expectile_loss(u: Tensor<2>, tau: f64) -> Tensor<1> {
+    let below = u.clone().lower_elem(0.0).float();
+    ((below * (1.0 - 2.0 * tau) + tau) * u.square()).mean()
+}
+
 /// (Σw)² / (B Σw²) of weights `w` `[B, 1]`: the share of the batch's rows
 /// they effectively keep, 1 for equal weights, 1/B for one row alone.
 pub(crate) fn effective_share(w: Tensor<2>) -> Result<f64> {
@@ -153,13 +166,23 @@ pub(crate) fn smoothed(a: Tensor<2>, eps: Tensor<2>, std: f64, clip: f64) -> Ten
 
 /// The means of one update: critic loss (per critic), actor loss, α after
 /// the update, mean Q₁ of the batch, mean b at the batch's and at the
-/// policy's actions, and with the advantage-weighted actor the share of
+/// policy's actions (NaN with the expectile critic, which reads none), and with the advantage-weighted actor the share of
 /// the batch's rows its weights effectively keep ([`effective_share`];
 /// NaN without).
 pub type Losses = [f64; 7];
 
+/// IQL's state-value critic: V(s) fitted by [`expectile_loss`] to
+/// min Q̄(s, a) of the target critics at the batch's own actions. With it
+/// the critics' targets are y = r + `reward_b`·b(s,a) + γ(1−d) V(s′) and
+/// the advantage-weighted actor's baseline is V(s), so that no critic
+/// reads a policy action (and `next_b` and `actor_b` are unused).
+pub struct Value {
+    pub net: ValueNet,
+    pub opt: ModuleOptimizer,
+}
+
 /// The learner's state besides the actor: critics, their targets, log α and
-/// the three Adam optimisers.
+/// the three Adam optimisers; the expectile critic, if any.
 pub struct Sac {
     pub critics: Critics,
     pub target: Critics,
@@ -167,6 +190,7 @@ pub struct Sac {
     pub actor_opt: ModuleOptimizer,
     pub critic_opt: ModuleOptimizer,
     pub alpha_opt: ModuleOptimizer,
+    pub value: Option<Value>,
     /// The last update's [`Losses`]; an update that skips the actor reports
     /// the actor's numbers from the last one that did not.
     last: Losses,
@@ -181,7 +205,19 @@ impl Sac {
             actor_opt: FusedAdam::default().init(),
             critic_opt: FusedAdam::default().init(),
             alpha_opt: FusedAdam::default().init(),
+            value: None,
             last: [f64::NAN; 7],
+        }
+    }
+
+    /// This learner with the expectile critic `net` (its own Adam).
+    pub fn with_value(self, net: ValueNet) -> Sac {
+        Sac {
+            value: Some(Value {
+                net,
+                opt: FusedAdam::default().init(),
+            }),
+            ..self
         }
     }
 
@@ -203,17 +239,23 @@ impl Sac {
         let ad = b.act.dims()[1];
         let alpha = self.log_alpha.value.val().exp().detach().reshape([1, 1]);
 
-        // Targets (no gradient).
-        let e = matrix(normals(noise, rows * ad), rows, ad, device);
-        let next = actor.sample(frame.norm(b.next_obs.clone()), e);
-        let (mut next_a, next_logp) = (next.action.detach(), next.log_prob.detach());
-        if hp.target_noise > 0.0 {
-            let eps = matrix(normals(noise, rows * ad), rows, ad, device);
-            next_a = smoothed(next_a, eps, hp.target_noise, hp.target_noise_clip);
-        }
-        let (x_n, r_n) = input.encode(b.next_obs, frame.raw(next_a), noise);
-        let (x_n, r_n) = (x_n.detach(), r_n.detach());
-        let mut v = self.target.min(x_n.clone(), r_n) - alpha.clone() * next_logp;
+        // Targets (no gradient): V(s′), or the target critics at π's a′.
+        let (mut v, x_n) = match &self.value {
+            Some(value) => (value.net.forward(frame.norm(b.next_obs)).detach(), None),
+            None => {
+                let e = matrix(normals(noise, rows * ad), rows, ad, device);
+                let next = actor.sample(frame.norm(b.next_obs.clone()), e);
+                let (mut next_a, next_logp) = (next.action.detach(), next.log_prob.detach());
+                if hp.target_noise > 0.0 {
+                    let eps = matrix(normals(noise, rows * ad), rows, ad, device);
+                    next_a = smoothed(next_a, eps, hp.target_noise, hp.target_noise_clip);
+                }
+                let (x_n, r_n) = input.encode(b.next_obs, frame.raw(next_a), noise);
+                let (x_n, r_n) = (x_n.detach(), r_n.detach());
+                let v = self.target.min(x_n.clone(), r_n) - alpha.clone() * next_logp;
+                (v, Some(x_n))
+            }
+        };
         let logged = b.act.clone();
         let (x, r_hat, b_data) = match b.encoded {
             Some([x, r_hat, b_data]) => (x, r_hat, b_data),
@@ -225,13 +267,27 @@ impl Sac {
             }
         };
         let mut reward = b.reward;
-        if hp.next_b != 0.0 {
+        if let Some(x_n) = x_n
+            && hp.next_b != 0.0
+        {
             v = v + input.penalty(x_n) * hp.next_b;
         }
         if hp.reward_b != 0.0 {
             reward = reward + b_data.clone() * hp.reward_b;
         }
         let y = (reward + b.not_done * v * hp.gamma).detach();
+
+        // The expectile critic, on the target critics at the data's actions
+        // (min Q̄, kept for the actor's advantage).
+        let mut q_bar = None;
+        if let Some(value) = self.value.as_mut() {
+            let q = self.target.min(x.clone(), r_hat.clone()).detach();
+            let u = q.clone() - value.net.forward(frame.norm(b.obs.clone()));
+            let loss = expectile_loss(u, hp.value_expectile);
+            let grads = GradientsParams::from_grads(loss.backward(), &value.net);
+            value.net = value.opt.step(hp.critic_lr, value.net.clone(), grads);
+            q_bar = Some(q);
+        }
 
         // Critics.
         let data_input = (hp.awr_temperature > 0.0).then(|| (x.clone(), r_hat.clone()));
@@ -257,12 +313,22 @@ impl Sac {
                 }
             };
             let (actor_loss, b_pi, share) = match data_input {
-                // The weighted behaviour term: no gradient through Q.
+                // The weighted behaviour term: no gradient through Q. The
+                // advantage is min Q̄(s,a) − V(s) (IQL's), or Q(s,a) −
+                // Q(s,π(s)).
                 Some((x, r_hat)) => {
-                    let a_pi = frame.raw(draw.action.clone().detach());
-                    let (x_pi, r_pi) = input.encode(b.obs, a_pi, noise);
-                    let b_pi = input.penalty(x_pi.clone());
-                    let adv = (q(x, r_hat) - q(x_pi, r_pi)).detach();
+                    let (q_data, baseline, b_pi) = match (&self.value, q_bar) {
+                        (Some(value), Some(q_bar)) => {
+                            (q_bar, value.net.forward(frame.norm(b.obs)), None)
+                        }
+                        _ => {
+                            let a_pi = frame.raw(draw.action.clone().detach());
+                            let (x_pi, r_pi) = input.encode(b.obs, a_pi, noise);
+                            let b_pi = input.penalty(x_pi.clone());
+                            (q(x, r_hat), q(x_pi, r_pi), Some(b_pi))
+                        }
+                    };
+                    let adv = (q_data - baseline).detach();
                     let w = advantage_weights(adv, hp.awr_temperature, hp.awr_max_weight)?;
                     let share = effective_share(w.clone())?;
                     let bc = (draw.action.clone() - frame.unit(logged))
@@ -285,7 +351,7 @@ impl Sac {
                         let bc = (draw.action.clone() - frame.unit(logged)).square().mean();
                         actor_loss = actor_loss * scale + bc * hp.bc_weight;
                     }
-                    (actor_loss, b_pi, f64::NAN)
+                    (actor_loss, Some(b_pi), f64::NAN)
                 }
             };
             let grads = GradientsParams::from_grads(actor_loss.backward(), &*actor);
@@ -304,7 +370,10 @@ impl Sac {
             (
                 actor_l,
                 scalar(self.log_alpha.value.val().exp().detach())?,
-                scalar(b_pi.detach().mean())?,
+                match b_pi {
+                    Some(b_pi) => scalar(b_pi.detach().mean())?,
+                    None => f64::NAN,
+                },
                 share,
             )
         } else {

@@ -3,6 +3,8 @@
 //! exported actor against the policy format's own forward pass, Polyak
 //! averaging; and bit-reproducibility of a whole (short) run.
 
+use std::cell::RefCell;
+
 use burn::tensor::Device;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -815,6 +817,8 @@ fn actor_every_delays_the_actor_and_target_noise_enters() {
 /// The advantage-weighted actor (`sac` and `lvrep_sac`): the same seed
 /// gives the same bits, another does not, and every curve row logs the
 /// weights' effective share of the batch, in (0, 1]; without it, none.
+/// Under the expectile critic as well, which changes the result and logs
+/// no b at the policy's actions (it reads none).
 #[test]
 fn the_advantage_weighted_actor_repeats_and_logs_its_weights_share() {
     let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
@@ -825,24 +829,38 @@ fn the_advantage_weighted_actor_repeats_and_logs_its_weights_share() {
         lvrep: Some((&model, &penalty)),
     };
     for algo in [Algo::Sac, Algo::LvrepSac] {
-        let run = |seed, awr_temperature| {
+        let run = |seed, awr_temperature, value_expectile| {
             let config = TrainConfig {
                 awr_temperature,
+                value_expectile,
                 ..tiny_config(algo, Pessimism::PenalisedBootstrap, seed)
             };
             train(&inputs, &config, &NoProgress).unwrap()
         };
-        let (a, b, c) = (run(3, 1.0), run(3, 1.0), run(4, 1.0));
-        assert_eq!(bits(&a.last), bits(&b.last), "{algo:?}");
-        assert_ne!(bits(&a.last), bits(&c.last), "{algo:?}");
-        assert!(
-            a.curve
-                .iter()
-                .all(|r| r.awr_share.is_some_and(|x| x > 0.0 && x <= 1.0)),
-            "{algo:?}: {:?}",
-            a.curve
+        for expectile in [0.0, 0.7] {
+            let (a, b, c) = (
+                run(3, 1.0, expectile),
+                run(3, 1.0, expectile),
+                run(4, 1.0, expectile),
+            );
+            assert_eq!(bits(&a.last), bits(&b.last), "{algo:?}");
+            assert_ne!(bits(&a.last), bits(&c.last), "{algo:?}");
+            assert!(
+                a.curve
+                    .iter()
+                    .all(|r| r.awr_share.is_some_and(|x| x > 0.0 && x <= 1.0)
+                        && r.b_data.is_some_and(f64::is_finite)
+                        && r.b_policy.is_some() == (expectile == 0.0)),
+                "{algo:?}: {:?}",
+                a.curve
+            );
+        }
+        assert_ne!(
+            bits(&run(3, 1.0, 0.7).last),
+            bits(&run(3, 1.0, 0.0).last),
+            "{algo:?}"
         );
-        assert!(run(3, 0.0).curve.iter().all(|r| r.awr_share.is_none()));
+        assert!(run(3, 0.0, 0.0).curve.iter().all(|r| r.awr_share.is_none()));
     }
 }
 
@@ -900,6 +918,128 @@ fn advantage_weights_are_capped_exponentials_of_scaled_advantages() {
     assert_eq!(share(vec![2.0; 4]), 1.0);
     assert_eq!(share(vec![1.0, 0.0, 0.0, 0.0]), 0.25);
     assert!((share(vec![3.0, 1.0]) - 0.8).abs() < 1e-12);
+}
+
+/// The expectile loss against a direct computation, and its minimiser
+/// over a constant V: the τ-expectile of the targets (found by bisection
+/// of Σ |τ − 1(q < v)| (q − v) = 0), above their mean for τ > ½.
+#[test]
+fn the_expectile_loss_weighs_residuals_above_by_tau() {
+    let d = cpu();
+    let u = [0.5f32, -1.0, 2.0, 0.0, -3.0];
+    let tau = 0.7;
+    let want = u
+        .iter()
+        .map(|&x| {
+            let x = f64::from(x);
+            (if x < 0.0 { 1.0 - tau } else { tau }) * x * x
+        })
+        .sum::<f64>()
+        / u.len() as f64;
+    let got = sac::expectile_loss(matrix(u.to_vec(), u.len(), 1, &d), tau);
+    assert!((scalar(got).unwrap() - want).abs() < 1e-6);
+}
+
+/// Under the expectile critic no critic reads a policy action: every (s,
+/// a) the critics' input encodes is a logged one. Fixed critics (no
+/// learning rate) leave V to converge to the τ-expectile of min Q(s, aᵢ)
+/// over the logged actions of its one state.
+#[test]
+fn the_expectile_critic_reads_logged_actions_only_and_fits_the_expectile() {
+    /// [`sac::StateAction`] that keeps every action it encodes.
+    struct Recorded(RefCell<Vec<Vec<f32>>>);
+    impl sac::CriticInput for Recorded {
+        fn encode(
+            &self,
+            obs: Tensor<2>,
+            act: Tensor<2>,
+            rng: &mut ChaCha8Rng,
+        ) -> (Tensor<2>, Tensor<2>) {
+            self.0.borrow_mut().push(read(act.clone()).unwrap());
+            sac::StateAction(None).encode(obs, act, rng)
+        }
+        fn penalty(&self, x: Tensor<2>) -> Tensor<2> {
+            sac::StateAction(None).penalty(x)
+        }
+    }
+    let d = cpu().autodiff();
+    let (od, ad, rows) = (3, 2, 32);
+    let frame = unit_frame(od, ad, &d);
+    let obs: Vec<f32> = (0..rows).flat_map(|_| [0.3f32, -0.2, 0.1]).collect();
+    let act = seeded(rows * ad, 2, 0.9);
+    let critics = Critics::on_input(od + ad, &[16], &mut ChaCha8Rng::seed_from_u64(5), &d);
+    let q = read(critics.min(
+        Tensor::cat(
+            vec![
+                matrix(obs.clone(), rows, od, &d),
+                matrix(act.clone(), rows, ad, &d),
+            ],
+            1,
+        ),
+        matrix(vec![0.0; rows], rows, 1, &d),
+    ))
+    .unwrap();
+    let tau = 0.8;
+    let (mut lo, mut hi) = (-10.0f64, 10.0);
+    for _ in 0..100 {
+        let v = (lo + hi) / 2.0;
+        let g: f64 = q
+            .iter()
+            .map(|&q| {
+                let r = f64::from(q) - v;
+                (if r < 0.0 { 1.0 - tau } else { tau }) * r
+            })
+            .sum();
+        if g > 0.0 { lo = v } else { hi = v }
+    }
+    let mean = q.iter().map(|&q| f64::from(q)).sum::<f64>() / rows as f64;
+    assert!(lo > mean + 1e-3, "the expectile {lo} above the mean {mean}");
+    let input = Recorded(RefCell::new(Vec::new()));
+    let mut sac = Sac::new(critics.clone(), 1e-3, &d).with_value(ValueNet::init(
+        od,
+        &[16],
+        &mut ChaCha8Rng::seed_from_u64(8),
+        &d,
+    ));
+    // V learns at critic_lr; the test holds the critics fixed by putting
+    // them back after each update.
+    let hp = sac::Hyper {
+        critic_lr: 1e-2,
+        awr_temperature: 1.0,
+        value_expectile: tau,
+        ..hyper(ad)
+    };
+    let mut actor = ActorNet::init(od, ad, &[16], &mut ChaCha8Rng::seed_from_u64(6), &d);
+    let mut noise = ChaCha8Rng::seed_from_u64(7);
+    for _ in 0..1500 {
+        let b = Batch {
+            obs: matrix(obs.clone(), rows, od, &d),
+            act: matrix(act.clone(), rows, ad, &d),
+            reward: matrix(vec![0.0; rows], rows, 1, &d),
+            next_obs: matrix(obs.clone(), rows, od, &d),
+            not_done: matrix(vec![1.0; rows], rows, 1, &d),
+            encoded: None,
+        };
+        sac.update(&mut actor, &frame, b, &input, &hp, &mut noise, &d)
+            .expect("an update");
+        sac.critics = critics.clone();
+        sac.target = critics.frozen();
+    }
+    for a in input.0.borrow().iter() {
+        assert_eq!(a, &act, "a critic read an action not logged");
+    }
+    let v = read(
+        sac.value
+            .as_ref()
+            .expect("a value")
+            .net
+            .forward(frame.norm(matrix(obs[..od].to_vec(), 1, od, &d))),
+    )
+    .unwrap()[0];
+    assert!(
+        (f64::from(v) - lo).abs() < 0.01 * lo.abs().max(1.0),
+        "V {v} against the expectile {lo}"
+    );
 }
 
 /// With `awr_temperature` the actor reweights the logged actions by their
