@@ -166,9 +166,9 @@ pub(crate) fn smoothed(a: Tensor<2>, eps: Tensor<2>, std: f64, clip: f64) -> Ten
 
 /// The means of one update: critic loss (per critic), actor loss, α after
 /// the update, mean Q₁ of the batch, mean b at the batch's and at the
-/// policy's actions (NaN with the expectile critic, which reads none), and with the advantage-weighted actor the share of
-/// the batch's rows its weights effectively keep ([`effective_share`];
-/// NaN without).
+/// policy's actions (NaN with the expectile critic, which reads none),
+/// and with the advantage-weighted actor the share of the batch's rows
+/// its weights effectively keep ([`effective_share`]; NaN without).
 pub type Losses = [f64; 7];
 
 /// IQL's state-value critic: V(s) fitted by [`expectile_loss`] to

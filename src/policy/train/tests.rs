@@ -879,6 +879,20 @@ fn unit_frame(od: usize, ad: usize, d: &Device) -> Frame {
     )
 }
 
+/// A batch of `rows` rows of states `obs` and logged actions `act` (row
+/// major), each its own next state, reward 0, not done.
+fn still_batch(obs: &[f32], act: &[f32], rows: usize, d: &Device) -> Batch {
+    let (od, ad) = (obs.len() / rows, act.len() / rows);
+    Batch {
+        obs: matrix(obs.to_vec(), rows, od, d),
+        act: matrix(act.to_vec(), rows, ad, d),
+        reward: matrix(vec![0.0; rows], rows, 1, d),
+        next_obs: matrix(obs.to_vec(), rows, od, d),
+        not_done: matrix(vec![1.0; rows], rows, 1, d),
+        encoded: None,
+    }
+}
+
 /// SAC's numbers for a unit test's update of actions of `ad` dimensions:
 /// `train`'s defaults, so no penalty, no behaviour term, no target
 /// smoothing.
@@ -1012,14 +1026,7 @@ fn the_expectile_critic_reads_logged_actions_only_and_fits_the_expectile() {
     let mut actor = ActorNet::init(od, ad, &[16], &mut ChaCha8Rng::seed_from_u64(6), &d);
     let mut noise = ChaCha8Rng::seed_from_u64(7);
     for _ in 0..1500 {
-        let b = Batch {
-            obs: matrix(obs.clone(), rows, od, &d),
-            act: matrix(act.clone(), rows, ad, &d),
-            reward: matrix(vec![0.0; rows], rows, 1, &d),
-            next_obs: matrix(obs.clone(), rows, od, &d),
-            not_done: matrix(vec![1.0; rows], rows, 1, &d),
-            encoded: None,
-        };
+        let b = still_batch(&obs, &act, rows, &d);
         sac.update(&mut actor, &frame, b, &input, &hp, &mut noise, &d)
             .expect("an update");
         sac.critics = critics.clone();
@@ -1076,14 +1083,7 @@ fn the_advantage_weighted_actor_moves_to_the_better_logged_action() {
         };
         let mut noise = ChaCha8Rng::seed_from_u64(7);
         for _ in 0..400 {
-            let b = Batch {
-                obs: matrix(obs.clone(), rows, od, &d),
-                act: matrix(act.clone(), rows, ad, &d),
-                reward: matrix(vec![0.0; rows], rows, 1, &d),
-                next_obs: matrix(obs.clone(), rows, od, &d),
-                not_done: matrix(vec![1.0; rows], rows, 1, &d),
-                encoded: None,
-            };
+            let b = still_batch(&obs, &act, rows, &d);
             sac.update(&mut actor, &frame, b, &input, &hp, &mut noise, &d)
                 .expect("an update");
         }
