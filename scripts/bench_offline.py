@@ -393,6 +393,10 @@ LVREP_PIPELINES = {
     # place of TD3+BC's Q term and behaviour term: IQL's and AWAC's form of
     # the actor, which only reweights the logged actions.
     "lvrep+awr+sa": PAIR_SA.replace("bc_weight = 0.4\n", AWR),
+    # `+sa` with its critics learning in-sample (IQL's expectile critic,
+    # `value_expectile` 0.7: targets r − β b(s,a) + γ V(s′)), the actor
+    # still TD3+BC's, on Q and b at π(s).
+    "lvrep+td3bc+sa+v7": PAIR_SA.replace(SA, SA + "value_expectile = 0.7\n"),
     # The pair's model and penalty under IQL's training: the critics on
     # [φ, s, a] at the data's actions only, their targets r − β b(s,a) +
     # γ V(s′) with V the expectile critic, the advantage-weighted actor on

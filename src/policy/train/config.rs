@@ -105,14 +105,15 @@ pub struct TrainConfig {
     pub awr_temperature: f64,
     /// The cap of the advantage weights. Default 100 (IQL's).
     pub awr_max_weight: f64,
-    /// Above 0 (below 1), IQL's in-sample critic under the
-    /// advantage-weighted actor: a state-value network V(s) (on
+    /// Above 0 (below 1), IQL's in-sample critic: a state-value network V(s) (on
     /// `critic_hidden`, at `critic_lr`) fitted by the expectile loss
     /// mean |τ − 1(u < 0)| u², u = min Q̄(s,a) − V(s), to the target
     /// critics at the data's own actions; the critics' targets r +
     /// γ(1−d) V(s′) (with `pessimism = "penalised_bootstrap"`, r − β b(s,a));
-    /// and the actor's advantage min Q̄(s,a) − V(s). No critic then reads
-    /// a policy action. Needs `awr_temperature`. Default 0 (off: SAC's
+    /// with `awr_temperature`, the actor's advantage min Q̄(s,a) − V(s), so
+    /// that nothing reads a policy action. With the Q-term actor (SAC's,
+    /// `bc_weight`'s) the critics still learn in-sample and only the
+    /// actor's loss reads Q at π(s). Not with `bc`. Default 0 (off: SAC's
     /// targets).
     pub value_expectile: f64,
     /// `lvrep_sac`: the critics see the latent z̄(s,a) (the prior's mean,
@@ -299,9 +300,10 @@ impl TrainConfig {
                 self.value_expectile
             ));
         }
-        if self.value_expectile > 0.0 && self.awr_temperature == 0.0 {
+        if self.value_expectile > 0.0 && self.algo == Algo::Bc {
             return bad(
-                "`value_expectile`'s critic never reads a policy action, so it needs the advantage-weighted actor: set `awr_temperature` too".into(),
+                "`value_expectile` sets how `sac`'s and `lvrep_sac`'s critics learn; `bc` has none"
+                    .into(),
             );
         }
         if !(self.penalty_weight.is_finite() && self.penalty_weight >= 0.0) {
@@ -459,7 +461,7 @@ mod tests {
 
     /// The advantage weights' temperature ≥ 0 and cap > 0; the weighted
     /// actor is refused with `bc` and beside `bc_weight`'s term. The
-    /// expectile is in [0, 1) and needs the weighted actor.
+    /// expectile is in [0, 1), not with `bc`, and goes with either actor.
     #[test]
     fn awr_fields_are_checked() {
         let ok = TrainConfig {
@@ -472,6 +474,12 @@ mod tests {
             ..ok.clone()
         };
         assert!(in_sample.validate().is_ok());
+        let q_term = TrainConfig {
+            awr_temperature: 0.0,
+            bc_weight: 0.4,
+            ..in_sample.clone()
+        };
+        assert!(q_term.validate().is_ok());
         for (bad, name) in [
             (
                 TrainConfig {
@@ -517,10 +525,11 @@ mod tests {
             ),
             (
                 TrainConfig {
+                    algo: Algo::Bc,
                     awr_temperature: 0.0,
                     ..in_sample.clone()
                 },
-                "set `awr_temperature` too",
+                "`bc` has none",
             ),
         ] {
             let e = bad.validate().unwrap_err().to_string();

@@ -173,9 +173,10 @@ pub type Losses = [f64; 7];
 
 /// IQL's state-value critic: V(s) fitted by [`expectile_loss`] to
 /// min Q̄(s, a) of the target critics at the batch's own actions. With it
-/// the critics' targets are y = r + `reward_b`·b(s,a) + γ(1−d) V(s′) and
-/// the advantage-weighted actor's baseline is V(s), so that no critic
-/// reads a policy action (and `next_b` and `actor_b` are unused).
+/// the critics' targets are y = r + `reward_b`·b(s,a) + γ(1−d) V(s′)
+/// (`next_b` unused) and the advantage-weighted actor's baseline is V(s),
+/// so that no critic reads a policy action; the Q-term actor still reads
+/// Q (and b) at π(s).
 pub struct Value {
     pub net: ValueNet,
     pub opt: ModuleOptimizer,

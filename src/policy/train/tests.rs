@@ -818,7 +818,8 @@ fn actor_every_delays_the_actor_and_target_noise_enters() {
 /// gives the same bits, another does not, and every curve row logs the
 /// weights' effective share of the batch, in (0, 1]; without it, none.
 /// Under the expectile critic as well, which changes the result and logs
-/// no b at the policy's actions (it reads none).
+/// no b at the policy's actions (it reads none); and the expectile critic
+/// changes the Q-term actor's result too.
 #[test]
 fn the_advantage_weighted_actor_repeats_and_logs_its_weights_share() {
     let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
@@ -860,7 +861,9 @@ fn the_advantage_weighted_actor_repeats_and_logs_its_weights_share() {
             bits(&run(3, 1.0, 0.0).last),
             "{algo:?}"
         );
-        assert!(run(3, 0.0, 0.0).curve.iter().all(|r| r.awr_share.is_none()));
+        let q_term = run(3, 0.0, 0.0);
+        assert!(q_term.curve.iter().all(|r| r.awr_share.is_none()));
+        assert_ne!(bits(&run(3, 0.0, 0.7).last), bits(&q_term.last), "{algo:?}");
     }
 }
 
