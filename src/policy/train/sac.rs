@@ -279,15 +279,16 @@ impl Sac {
         let y = (reward + b.not_done * v * hp.gamma).detach();
 
         // The expectile critic, on the target critics at the data's actions
-        // (min Q̄, kept for the actor's advantage).
-        let mut q_bar = None;
+        // (min Q̄ and the normalised states, kept for the actor's advantage).
+        let mut in_sample = None;
         if let Some(value) = self.value.as_mut() {
             let q = self.target.min(x.clone(), r_hat.clone()).detach();
-            let u = q.clone() - value.net.forward(frame.norm(b.obs.clone()));
+            let obs_n = frame.norm(b.obs.clone());
+            let u = q.clone() - value.net.forward(obs_n.clone());
             let loss = expectile_loss(u, hp.value_expectile);
             let grads = GradientsParams::from_grads(loss.backward(), &value.net);
             value.net = value.opt.step(hp.critic_lr, value.net.clone(), grads);
-            q_bar = Some(q);
+            in_sample = Some((q, obs_n));
         }
 
         // Critics.
@@ -318,9 +319,9 @@ impl Sac {
                 // advantage is min Q̄(s,a) − V(s) (IQL's), or Q(s,a) −
                 // Q(s,π(s)).
                 Some((x, r_hat)) => {
-                    let (q_data, baseline, b_pi) = match (&self.value, q_bar) {
-                        (Some(value), Some(q_bar)) => {
-                            (q_bar, value.net.forward(frame.norm(b.obs)), None)
+                    let (q_data, baseline, b_pi) = match (&self.value, in_sample) {
+                        (Some(value), Some((q_bar, obs_n))) => {
+                            (q_bar, value.net.forward(obs_n), None)
                         }
                         _ => {
                             let a_pi = frame.raw(draw.action.clone().detach());
