@@ -54,7 +54,9 @@ the pair's model and penalty under the same settings, the critic on [φ, s, a]
 (`critic_state_action`); `lvrep+td3bc+sa+p0` the same with β = 0
 (`penalty_weight`), its ablation; `+sa+f71` with the fit's budget in steps
 (`steps_per_epoch` 71); `+sa+q1` with the actor on Q₁ alone (`actor_q1`,
-TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8.
+TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8;
+`+sa+v7` with IQL's in-sample critic under the same actor
+(`value_expectile` 0.7).
 `lvrep+awr+sa`: `+sa` with the actor's Q and behaviour terms replaced by
 an advantage-weighted behaviour term (`awr_temperature` 1), IQL's form
 of the actor.
