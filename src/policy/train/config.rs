@@ -105,8 +105,8 @@ pub struct TrainConfig {
     pub awr_temperature: f64,
     /// The cap of the advantage weights. Default 100 (IQL's).
     pub awr_max_weight: f64,
-    /// Above 0 (below 1), IQL's in-sample critic: a state-value network V(s) (on
-    /// `critic_hidden`, at `critic_lr`) fitted by the expectile loss
+    /// Above 0 (below 1), IQL's in-sample critic: a state-value network
+    /// V(s) (on `critic_hidden`, at `critic_lr`) fitted by the expectile loss
     /// mean |τ − 1(u < 0)| u², u = min Q̄(s,a) − V(s), to the target
     /// critics at the data's own actions; the critics' targets r +
     /// γ(1−d) V(s′) (with `pessimism = "penalised_bootstrap"`, r − β b(s,a));

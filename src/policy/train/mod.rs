@@ -120,8 +120,9 @@ pub struct CurveRow {
     /// Mean over both critics of the TD loss (SAC) or the BC loss.
     pub loss: f64,
     /// SAC only: the actor loss, α, mean Q of the batch, mean b at the
-    /// logged and at the policy's actions (the last absent under
-    /// `value_expectile`, whose critics read no policy action).
+    /// logged and at the policy's actions (the last absent with
+    /// `value_expectile` under `awr_temperature`, where nothing reads a
+    /// policy action).
     pub actor_loss: Option<f64>,
     pub alpha: Option<f64>,
     pub q_mean: Option<f64>,

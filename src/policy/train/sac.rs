@@ -166,7 +166,8 @@ pub(crate) fn smoothed(a: Tensor<2>, eps: Tensor<2>, std: f64, clip: f64) -> Ten
 
 /// The means of one update: critic loss (per critic), actor loss, α after
 /// the update, mean Q₁ of the batch, mean b at the batch's and at the
-/// policy's actions (NaN with the expectile critic, which reads none),
+/// policy's actions (NaN with the expectile critic under the
+/// advantage-weighted actor, where nothing reads a policy action),
 /// and with the advantage-weighted actor the share of the batch's rows
 /// its weights effectively keep ([`effective_share`]; NaN without).
 pub type Losses = [f64; 7];
@@ -279,16 +280,16 @@ impl Sac {
         let y = (reward + b.not_done * v * hp.gamma).detach();
 
         // The expectile critic, on the target critics at the data's actions
-        // (min Q̄ and the normalised states, kept for the actor's advantage).
-        let mut in_sample = None;
+        // (min Q̄ kept for the actor's advantage).
+        let obs_n = frame.norm(b.obs.clone());
+        let mut q_bar = None;
         if let Some(value) = self.value.as_mut() {
             let q = self.target.min(x.clone(), r_hat.clone()).detach();
-            let obs_n = frame.norm(b.obs.clone());
             let u = q.clone() - value.net.forward(obs_n.clone());
             let loss = expectile_loss(u, hp.value_expectile);
             let grads = GradientsParams::from_grads(loss.backward(), &value.net);
             value.net = value.opt.step(hp.critic_lr, value.net.clone(), grads);
-            in_sample = Some((q, obs_n));
+            q_bar = Some(q);
         }
 
         // Critics.
@@ -305,7 +306,7 @@ impl Sac {
         // Actor and temperature, unless this update skips them.
         let (actor_l, alpha_v, b_pi, share) = if hp.update_actor {
             let e = matrix(normals(noise, rows * ad), rows, ad, device);
-            let draw = actor.sample(frame.norm(b.obs.clone()), e);
+            let draw = actor.sample(obs_n.clone(), e);
             let frozen = self.critics.frozen();
             let q = |x: Tensor<2>, r: Tensor<2>| {
                 if hp.actor_q1 {
@@ -319,10 +320,8 @@ impl Sac {
                 // advantage is min Q̄(s,a) − V(s) (IQL's), or Q(s,a) −
                 // Q(s,π(s)).
                 Some((x, r_hat)) => {
-                    let (q_data, baseline, b_pi) = match (&self.value, in_sample) {
-                        (Some(value), Some((q_bar, obs_n))) => {
-                            (q_bar, value.net.forward(obs_n), None)
-                        }
+                    let (q_data, baseline, b_pi) = match (&self.value, q_bar) {
+                        (Some(value), Some(q_bar)) => (q_bar, value.net.forward(obs_n), None),
                         _ => {
                             let a_pi = frame.raw(draw.action.clone().detach());
                             let (x_pi, r_pi) = input.encode(b.obs, a_pi, noise);
