@@ -285,7 +285,7 @@ def run_peer(algo, dataset, seed, a, key):
 
 PIPELINE_HEAD = """
 [pipeline]
-name = "bench-{algo}-{dataset}-{seed}"
+name = "{name}"
 seed = {seed}
 [stages.dataset]
 kind = "ingest"
@@ -437,14 +437,19 @@ LVREP_PIPELINES = {
 LV_REP_VARIANTS = [al for al, p in LVREP_PIPELINES.items() if 'kind = "fit"' in p]
 
 
+def pipeline(algo, dataset, seed, a, name, parquet):
+    """lvrep's pipeline for `algo` on `dataset` (its file at `parquet`)
+    with the budget of `a`."""
+    return LVREP_PIPELINES[algo].format(name=name, seed=seed, parquet=parquet, steps=a.steps,
+                                        eval_every=a.eval_every, episodes=a.episodes)
+
+
 def run_lvrep(algo, dataset, seed, a):
     exe = os.environ.get("LVREP", str(ROOT / "target/release/lvrep"))
     parquet = dataset_file(dataset)
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / "bench.toml"
-        p.write_text(LVREP_PIPELINES[algo].format(
-            algo=algo, dataset=dataset, seed=seed, parquet=parquet, steps=a.steps,
-            eval_every=a.eval_every, episodes=a.episodes))
+        p.write_text(pipeline(algo, dataset, seed, a, f"bench-{algo}-{dataset}-{seed}", parquet))
         start, cpu_start = time.perf_counter(), children_cpu()
         # A fresh cache, so the wall time always counts fit and penalty.
         out = subprocess.run([exe, "--json", "--no-progress", "--cache-dir",
@@ -503,6 +508,15 @@ def fastest_peer(seconds):
 # (the headline before it) included, is a probe or a control, in a table
 # of its own.
 HEADLINE = ["lvrep+td3bc+sa+v7", "lvrep"]
+# The comment under the first lines of a pipeline that `--pipeline` prints.
+PIPELINE_DOC = """
+# A whole lvrep run of the offline benchmark (fit, penalty, then train with
+# its evaluations): the pipeline the benchmark runs, but for its name and
+# the dataset's path. Run it with `lvrep run` (the benchmark sets
+# RAYON_NUM_THREADS=1), or point `inputs` at another dataset to run the
+# same setting on that. README.md says what each field does,
+# reports/benchmarks/offline-notes.md how the setting scored.
+"""
 
 
 def scores(rows, algos, small, peers):
@@ -697,7 +711,19 @@ def main():
                     help="run again (and replace) runs already cached with these settings")
     ap.add_argument("--results", type=Path, default=RESULTS,
                     help="where runs/, offline.md and curves/ go (default reports/benchmarks)")
+    ap.add_argument("--pipeline", metavar="ALGO", choices=sorted(LVREP_PIPELINES),
+                    help="print lvrep's pipeline for ALGO on the first of --datasets at the first "
+                         "of --seeds, its dataset read from ../datasets/ (a file for pipelines/), "
+                         "and run nothing")
     a = ap.parse_args()
+    if a.pipeline:
+        ds, seed = a.datasets.split(",")[0], int(a.seeds.split(",")[0])
+        print(f"# `{a.pipeline}` of scripts/bench_offline.py on {ds}, seed {seed}, made by\n"
+              f"# scripts/bench_offline.py --pipeline {a.pipeline} --datasets {ds} --seeds {seed} "
+              f"--steps {a.steps} --eval-every {a.eval_every} --episodes {a.episodes}"
+              + PIPELINE_DOC + pipeline(a.pipeline, ds, seed, a, f"offline-{ds}",
+                                        f"../datasets/{ds}.parquet"), end="")
+        return
     if not a.table:
         for ds in a.datasets.split(","):
             for algo in a.algos.split(","):

@@ -1,6 +1,7 @@
 //! `lvrep run` through the real binary: the shipped example pipeline runs,
 //! writes its report, and a second run reuses every stage; `--explain` says
-//! why a stage is dirty; bad pipeline files are exit code 1.
+//! why a stage is dirty; bad pipeline files are exit code 1. Every shipped
+//! pipeline plans, and the offline benchmark's is the one its script makes.
 
 use crate::common;
 
@@ -170,6 +171,57 @@ fn bad_pipeline_files_are_exit_code_1() {
     }
     assert!(
         !dir.path().join(".lvrep/cache").exists() || no_entries(&dir.path().join(".lvrep/cache"))
+    );
+}
+
+/// Every pipeline shipped in pipelines/ loads and plans: its stage kinds,
+/// keys, values and upstreams are ones `lvrep run` accepts.
+#[test]
+fn shipped_pipelines_plan() {
+    let mut planned = Vec::new();
+    for entry in std::fs::read_dir(root().join("pipelines")).unwrap() {
+        let p = entry.unwrap().path();
+        if p.extension().is_none_or(|e| e != "toml") {
+            continue;
+        }
+        // Both errors name the file.
+        let spec = lvrep::pipeline::load(&p).unwrap_or_else(|e| panic!("{e}"));
+        let plan =
+            lvrep::pipeline::plan(&spec, &lvrep::stages::build).unwrap_or_else(|e| panic!("{e}"));
+        assert!(!plan.stages.is_empty(), "{}", p.display());
+        planned.push(p.file_name().unwrap().to_string_lossy().into_owned());
+    }
+    assert!(
+        planned.iter().any(|n| n == "offline-hopper-medium.toml"),
+        "{planned:?}"
+    );
+}
+
+/// pipelines/offline-hopper-medium.toml is what the command in its second
+/// line prints: the benchmark's own pipeline, not a copy that drifted.
+#[test]
+fn the_offline_pipeline_is_the_benchmarks() {
+    let committed =
+        std::fs::read_to_string(root().join("pipelines/offline-hopper-medium.toml")).unwrap();
+    let command = committed
+        .lines()
+        .nth(1)
+        .and_then(|l| l.strip_prefix("# scripts/bench_offline.py "))
+        .expect("the second line names the command that made the file");
+    let out = std::process::Command::new(python())
+        .arg(root().join("scripts/bench_offline.py"))
+        .args(command.split_whitespace())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        String::from_utf8(out.stdout).unwrap(),
+        committed,
+        "regenerate it with the command in its second line"
     );
 }
 
