@@ -713,7 +713,7 @@ def main():
                     help="where runs/, offline.md and curves/ go (default reports/benchmarks)")
     ap.add_argument("--pipeline", metavar="ALGO", choices=sorted(LVREP_PIPELINES),
                     help="print lvrep's pipeline for ALGO on the first of --datasets at the first "
-                         "of --seeds, its dataset read from ../datasets/ (a file for pipelines/), "
+                         "of --seeds, its dataset's path relative to pipelines/, "
                          "and run nothing")
     a = ap.parse_args()
     if a.pipeline:
@@ -722,7 +722,7 @@ def main():
               f"# scripts/bench_offline.py --pipeline {a.pipeline} --datasets {ds} --seeds {seed} "
               f"--steps {a.steps} --eval-every {a.eval_every} --episodes {a.episodes}"
               + PIPELINE_DOC + pipeline(a.pipeline, ds, seed, a, f"offline-{ds}",
-                                        f"../datasets/{ds}.parquet"), end="")
+                                        f"../{dataset_file(ds).relative_to(ROOT)}"), end="")
         return
     if not a.table:
         for ds in a.datasets.split(","):
