@@ -56,7 +56,8 @@ the pair's model and penalty under the same settings, the critic on [φ, s, a]
 (`steps_per_epoch` 71); `+sa+q1` with the actor on Q₁ alone (`actor_q1`,
 TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8;
 `+sa+v7` with IQL's in-sample critic under the same actor
-(`value_expectile` 0.7), the setting the report leads with (HEADLINE).
+(`value_expectile` 0.7), the setting the report leads with (HEADLINE);
+`+sa+v7+m128` the same with 128 random features (`num_features`).
 `lvrep+awr+sa`: `+sa` with the actor's Q and behaviour terms replaced by
 an advantage-weighted behaviour term (`awr_temperature` 1), IQL's form
 of the actor.
@@ -399,6 +400,11 @@ LVREP_PIPELINES = {
     # `value_expectile` 0.7: targets r − β b(s,a) + γ V(s′)), the actor
     # still TD3+BC's, on Q and b at π(s).
     "lvrep+td3bc+sa+v7": PAIR_SA.replace(SA, SA + "value_expectile = 0.7\n"),
+    # `+sa+v7` with m = 128 random features (`num_features`; φ's length, so
+    # the critics' input) in place of d_z = 256: the train step's cheaper
+    # φ, b and critics, the fit unchanged.
+    "lvrep+td3bc+sa+v7+m128": PAIR_SA.replace(SA, SA + "value_expectile = 0.7\n").replace(
+        "length_scale = 16.0\n", "length_scale = 16.0\nnum_features = 128\n"),
     # The pair's model and penalty under IQL's training: the critics on
     # [φ, s, a] at the data's actions only, their targets r − β b(s,a) +
     # γ V(s′) with V the expectile critic, the advantage-weighted actor on
