@@ -443,9 +443,9 @@ LVREP_PIPELINES = {
 LV_REP_VARIANTS = [al for al, p in LVREP_PIPELINES.items() if 'kind = "fit"' in p]
 
 
-def pipeline(algo, dataset, seed, a, name, parquet):
-    """lvrep's pipeline for `algo` on `dataset` (its file at `parquet`)
-    with the budget of `a`."""
+def pipeline(algo, seed, a, name, parquet):
+    """lvrep's pipeline `name` for `algo` on the dataset at `parquet` with
+    the budget of `a`."""
     return LVREP_PIPELINES[algo].format(name=name, seed=seed, parquet=parquet, steps=a.steps,
                                         eval_every=a.eval_every, episodes=a.episodes)
 
@@ -455,7 +455,7 @@ def run_lvrep(algo, dataset, seed, a):
     parquet = dataset_file(dataset)
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / "bench.toml"
-        p.write_text(pipeline(algo, dataset, seed, a, f"bench-{algo}-{dataset}-{seed}", parquet))
+        p.write_text(pipeline(algo, seed, a, f"bench-{algo}-{dataset}-{seed}", parquet))
         start, cpu_start = time.perf_counter(), children_cpu()
         # A fresh cache, so the wall time always counts fit and penalty.
         out = subprocess.run([exe, "--json", "--no-progress", "--cache-dir",
@@ -727,7 +727,7 @@ def main():
         print(f"# `{a.pipeline}` of scripts/bench_offline.py on {ds}, seed {seed}, made by\n"
               f"# scripts/bench_offline.py --pipeline {a.pipeline} --datasets {ds} --seeds {seed} "
               f"--steps {a.steps} --eval-every {a.eval_every} --episodes {a.episodes}"
-              + PIPELINE_DOC + pipeline(a.pipeline, ds, seed, a, f"offline-{ds}",
+              + PIPELINE_DOC + pipeline(a.pipeline, seed, a, f"offline-{ds}",
                                         f"../{dataset_file(ds).relative_to(ROOT)}"), end="")
         return
     if not a.table:
