@@ -57,7 +57,8 @@ the pair's model and penalty under the same settings, the critic on [φ, s, a]
 TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8;
 `+sa+v7` with IQL's in-sample critic under the same actor
 (`value_expectile` 0.7), the setting the report leads with (HEADLINE);
-`+sa+v7+m128` the same with 128 random features (`num_features`).
+`+sa+v7+m128` the same with 128 random features (`num_features`), and
+`+sa+v7+m128+f71` that with `+f71`'s fit.
 `lvrep+awr+sa`: `+sa` with the actor's Q and behaviour terms replaced by
 an advantage-weighted behaviour term (`awr_temperature` 1), IQL's form
 of the actor.
@@ -343,6 +344,11 @@ def sa_with(model):
     return PAIR_SA.replace("kl_weight = 0.01\n", "kl_weight = 0.01\n" + model)
 
 
+# `+sa+v7` (below) with m = 128 random features.
+V7_M128 = PAIR_SA.replace(SA, SA + "value_expectile = 0.7\n").replace(
+    "length_scale = 16.0\n", "length_scale = 16.0\nnum_features = 128\n")
+
+
 def train_only(fields):
     """A pipeline of lvrep's `train` alone (no model, no penalty) with `fields`."""
     return PIPELINE_HEAD + """[stages.policy]
@@ -403,8 +409,11 @@ LVREP_PIPELINES = {
     # `+sa+v7` with m = 128 random features (`num_features`; φ's length, so
     # the critics' input) in place of d_z = 256: the train step's cheaper
     # φ, b and critics, the fit unchanged.
-    "lvrep+td3bc+sa+v7+m128": PAIR_SA.replace(SA, SA + "value_expectile = 0.7\n").replace(
-        "length_scale = 16.0\n", "length_scale = 16.0\nnum_features = 128\n"),
+    "lvrep+td3bc+sa+v7+m128": V7_M128,
+    # `+sa+v7+m128` with `+sa+f71`'s fit (71 minibatches an epoch): both
+    # time levers together, the fit at most 3,550 steps on any dataset.
+    "lvrep+td3bc+sa+v7+m128+f71": V7_M128.replace("kl_weight = 0.01\n",
+                                                  "kl_weight = 0.01\nsteps_per_epoch = 71\n"),
     # The pair's model and penalty under IQL's training: the critics on
     # [φ, s, a] at the data's actions only, their targets r − β b(s,a) +
     # γ V(s′) with V the expectile critic, the advantage-weighted actor on
