@@ -34,7 +34,8 @@ process, `cpu_seconds` in the run file: lvrep's child process, d3rlpy's
 training and evaluation; it does not count the time a run waits for a
 core while other jobs run, but the machine's own speed still moves it, so
 the run file also names the processor it finished on, `processor`, and the
-CPU ratios pair only runs on one kind of processor), and learning curves
+CPU ratios pair only runs on one kind of processor; an lvrep run file also
+has each stage's wall time, `stage_seconds`), and learning curves
 (reports/benchmarks/curves/<dataset>.svg, matplotlib).
 
 Peer settings: d3rlpy 2.8.1's algorithms with the hyperparameters of its
@@ -482,7 +483,9 @@ def run_lvrep(algo, dataset, seed, a):
     curve = [{"step": r["step"], "seconds": r["seconds"], "return_mean": r["eval"]["return_mean"],
               "return_std": r["eval"]["return_std"], "score": r["eval"]["normalized_score"]}
              for r in report["curve"] if r.get("eval")]
-    return env_id, curve, wall, cpu
+    # Each stage's own wall time (ingest, fit, penalty, train), as `lvrep run` reports it.
+    stage_seconds = {s["name"]: s["seconds"] for s in stages if "seconds" in s}
+    return env_id, curve, wall, cpu, stage_seconds
 
 
 @functools.cache
@@ -760,7 +763,7 @@ def main():
                     run = {"algo": algo, "dataset": ds, "dataset_sha256": sha, "seed": seed,
                            "settings": settings}
                     if algo in LVREP_PIPELINES:
-                        env_id, curve, wall, cpu = run_lvrep(algo, ds, seed, a)
+                        env_id, curve, wall, cpu, run["stage_seconds"] = run_lvrep(algo, ds, seed, a)
                     else:
                         env_id, curve, wall, cpu, resumed_at = run_peer(
                             algo, ds, seed, a, {"settings": settings, "dataset_sha256": sha})
