@@ -58,7 +58,7 @@ the pair's model and penalty under the same settings, the critic on [φ, s, a]
 TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8;
 `+sa+v7` with IQL's in-sample critic under the same actor
 (`value_expectile` 0.7), the setting the report leads with (HEADLINE);
-`+sa+v7+m128` the same with 128 random features (`num_features`), and
+`+sa+v9` the same at τ = 0.9; `+sa+v7+m128` the same with 128 random features (`num_features`), and
 `+sa+v7+m128+f71` that with `+f71`'s fit.
 `lvrep+awr+sa`: `+sa` with the actor's Q and behaviour terms replaced by
 an advantage-weighted behaviour term (`awr_temperature` 1), IQL's form
@@ -410,6 +410,10 @@ LVREP_PIPELINES = {
     # `+sa+v7` with m = 128 random features (`num_features`; φ's length, so
     # the critics' input) in place of d_z = 256: the train step's cheaper
     # φ, b and critics, the fit unchanged.
+    # `+sa+v7` at τ = 0.9 (IQL's AntMaze expectile): V nearer the best
+    # logged action's value, for data whose actions are mostly poor
+    # (halfcheetah-random, where τ = 0.7 ends at 2.5).
+    "lvrep+td3bc+sa+v9": PAIR_SA.replace(SA, SA + "value_expectile = 0.9\n"),
     "lvrep+td3bc+sa+v7+m128": V7_M128,
     # `+sa+v7+m128` with `+sa+f71`'s fit (71 minibatches an epoch): both
     # time levers together, the fit at most 3,550 steps on any dataset.
