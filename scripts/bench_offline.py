@@ -345,9 +345,9 @@ def sa_with(model):
     return PAIR_SA.replace("kl_weight = 0.01\n", "kl_weight = 0.01\n" + model)
 
 
-# `+sa+v7` (below) with m = 128 random features.
-V7_M128 = PAIR_SA.replace(SA, SA + "value_expectile = 0.7\n").replace(
-    "length_scale = 16.0\n", "length_scale = 16.0\nnum_features = 128\n")
+# `+sa+v7` (below), and it with m = 128 random features.
+V7 = PAIR_SA.replace(SA, SA + "value_expectile = 0.7\n")
+V7_M128 = V7.replace("length_scale = 16.0\n", "length_scale = 16.0\nnum_features = 128\n")
 
 
 def train_only(fields):
@@ -406,14 +406,15 @@ LVREP_PIPELINES = {
     # `+sa` with its critics learning in-sample (IQL's expectile critic,
     # `value_expectile` 0.7: targets r − β b(s,a) + γ V(s′)), the actor
     # still TD3+BC's, on Q and b at π(s).
-    "lvrep+td3bc+sa+v7": PAIR_SA.replace(SA, SA + "value_expectile = 0.7\n"),
+    "lvrep+td3bc+sa+v7": V7,
+    # `+sa+v7` at τ = 0.9 (IQL's AntMaze expectile): V nearer the best
+    # logged action's value, for data whose actions are mostly poor
+    # (halfcheetah-random, where τ = 0.7 ends at 2.5; seed 0 ends there at
+    # 0.9 too).
+    "lvrep+td3bc+sa+v9": PAIR_SA.replace(SA, SA + "value_expectile = 0.9\n"),
     # `+sa+v7` with m = 128 random features (`num_features`; φ's length, so
     # the critics' input) in place of d_z = 256: the train step's cheaper
     # φ, b and critics, the fit unchanged.
-    # `+sa+v7` at τ = 0.9 (IQL's AntMaze expectile): V nearer the best
-    # logged action's value, for data whose actions are mostly poor
-    # (halfcheetah-random, where τ = 0.7 ends at 2.5).
-    "lvrep+td3bc+sa+v9": PAIR_SA.replace(SA, SA + "value_expectile = 0.9\n"),
     "lvrep+td3bc+sa+v7+m128": V7_M128,
     # `+sa+v7+m128` with `+sa+f71`'s fit (71 minibatches an epoch): both
     # time levers together, the fit at most 3,550 steps on any dataset.
@@ -487,7 +488,7 @@ def run_lvrep(algo, dataset, seed, a):
     curve = [{"step": r["step"], "seconds": r["seconds"], "return_mean": r["eval"]["return_mean"],
               "return_std": r["eval"]["return_std"], "score": r["eval"]["normalized_score"]}
              for r in report["curve"] if r.get("eval")]
-    # Each stage's own wall time (ingest, fit, penalty, train), as `lvrep run` reports it.
+    # Each stage's own wall time, by the stage's name, as `lvrep run` reports it.
     stage_seconds = {s["name"]: s["seconds"] for s in stages if "seconds" in s}
     return env_id, curve, wall, cpu, stage_seconds
 
