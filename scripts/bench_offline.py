@@ -58,8 +58,8 @@ the pair's model and penalty under the same settings, the critic on [φ, s, a]
 TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8;
 `+sa+v7` with IQL's in-sample critic under the same actor
 (`value_expectile` 0.7), the setting the report leads with (HEADLINE);
-`+sa+v9` the same at τ = 0.9; `+sa+v7+m128` the same with 128 random features (`num_features`), and
-`+sa+v7+m128+f71` that with `+f71`'s fit.
+`+sa+v9` the same at τ = 0.9; `+sa+v7+m128` the same with 128 random
+features (`num_features`), and `+sa+v7+m128+f71` that with `+f71`'s fit.
 `lvrep+awr+sa`: `+sa` with the actor's Q and behaviour terms replaced by
 an advantage-weighted behaviour term (`awr_temperature` 1), IQL's form
 of the actor.
@@ -340,11 +340,18 @@ AWR = "awr_temperature = 1.0\n"
 IQL = AWR + "value_expectile = 0.7\n" + T0
 
 
+def fit_with(pipeline, model):
+    """A pair `pipeline` (the pair's fit) with `model`'s fields added to its fit."""
+    return pipeline.replace("kl_weight = 0.01\n", "kl_weight = 0.01\n" + model)
+
+
 def sa_with(model):
     """`lvrep+td3bc+sa`'s pipeline with `model`'s fields added to its fit."""
-    return PAIR_SA.replace("kl_weight = 0.01\n", "kl_weight = 0.01\n" + model)
+    return fit_with(PAIR_SA, model)
 
 
+# `+sa+f71`'s fit budget (below): 71 minibatches an epoch.
+F71 = "steps_per_epoch = 71\n"
 # `+sa+v7` (below), and it with m = 128 random features.
 V7 = PAIR_SA.replace(SA, SA + "value_expectile = 0.7\n")
 V7_M128 = V7.replace("length_scale = 16.0\n", "length_scale = 16.0\nnum_features = 128\n")
@@ -389,7 +396,7 @@ LVREP_PIPELINES = {
     # the data: 71 minibatches an epoch (one pass over a 20k-transition
     # dataset's training rows), so 50 epochs are at most 3,550 steps on any
     # dataset.
-    "lvrep+td3bc+sa+f71": sa_with("steps_per_epoch = 71\n"),
+    "lvrep+td3bc+sa+f71": sa_with(F71),
     # `+sa` with the actor's Q term on Q₁ alone (`actor_q1`), as TD3 and
     # d3rlpy's TD3+BC have it, not min(Q₁, Q₂).
     "lvrep+td3bc+sa+q1": PAIR_SA.replace(TD3, TD3 + Q1),
@@ -411,15 +418,14 @@ LVREP_PIPELINES = {
     # logged action's value, for data whose actions are mostly poor
     # (halfcheetah-random, where τ = 0.7 ends at 2.5; seed 0 ends there at
     # 0.9 too).
-    "lvrep+td3bc+sa+v9": PAIR_SA.replace(SA, SA + "value_expectile = 0.9\n"),
+    "lvrep+td3bc+sa+v9": V7.replace("value_expectile = 0.7\n", "value_expectile = 0.9\n"),
     # `+sa+v7` with m = 128 random features (`num_features`; φ's length, so
     # the critics' input) in place of d_z = 256: the train step's cheaper
     # φ, b and critics, the fit unchanged.
     "lvrep+td3bc+sa+v7+m128": V7_M128,
     # `+sa+v7+m128` with `+sa+f71`'s fit (71 minibatches an epoch): both
     # time levers together, the fit at most 3,550 steps on any dataset.
-    "lvrep+td3bc+sa+v7+m128+f71": V7_M128.replace("kl_weight = 0.01\n",
-                                                  "kl_weight = 0.01\nsteps_per_epoch = 71\n"),
+    "lvrep+td3bc+sa+v7+m128+f71": fit_with(V7_M128, F71),
     # The pair's model and penalty under IQL's training: the critics on
     # [φ, s, a] at the data's actions only, their targets r − β b(s,a) +
     # γ V(s′) with V the expectile critic, the advantage-weighted actor on
