@@ -59,7 +59,9 @@ TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8;
 `+sa+v7` with IQL's in-sample critic under the same actor
 (`value_expectile` 0.7), the setting the report leads with (HEADLINE);
 `+sa+v9` the same at τ = 0.9; `+sa+v7+m128` the same with 128 random
-features (`num_features`), and `+sa+v7+m128+f71` that with `+f71`'s fit.
+features (`num_features`), `+sa+v7+m128+f71` that with `+f71`'s fit,
+and `+sa+v7+m128+f71+b128` that with 128 transitions a train step
+(`batch_size`; the peers' 256).
 `lvrep+awr+sa`: `+sa` with the actor's Q and behaviour terms replaced by
 an advantage-weighted behaviour term (`awr_temperature` 1), IQL's form
 of the actor.
@@ -345,16 +347,19 @@ def fit_with(pipeline, model):
     return pipeline.replace("kl_weight = 0.01\n", "kl_weight = 0.01\n" + model)
 
 
-def sa_with(model):
-    """`lvrep+td3bc+sa`'s pipeline with `model`'s fields added to its fit."""
-    return fit_with(PAIR_SA, model)
+def sa_train_with(pipeline, fields):
+    """A `+sa` `pipeline` (its train fields start with `SA`) with `fields`
+    added to its train stage."""
+    return pipeline.replace(SA, SA + fields)
 
 
 # `+sa+f71`'s fit budget (below): 71 minibatches an epoch.
 F71 = "steps_per_epoch = 71\n"
 # `+sa+v7` (below), and it with m = 128 random features.
-V7 = PAIR_SA.replace(SA, SA + "value_expectile = 0.7\n")
+V7 = sa_train_with(PAIR_SA, "value_expectile = 0.7\n")
 V7_M128 = V7.replace("length_scale = 16.0\n", "length_scale = 16.0\nnum_features = 128\n")
+# `+sa+v7+m128+f71` (below): both time levers together.
+V7_M128_F71 = fit_with(V7_M128, F71)
 
 
 def train_only(fields):
@@ -396,15 +401,15 @@ LVREP_PIPELINES = {
     # the data: 71 minibatches an epoch (one pass over a 20k-transition
     # dataset's training rows), so 50 epochs are at most 3,550 steps on any
     # dataset.
-    "lvrep+td3bc+sa+f71": sa_with(F71),
+    "lvrep+td3bc+sa+f71": fit_with(PAIR_SA, F71),
     # `+sa` with the actor's Q term on Q₁ alone (`actor_q1`), as TD3 and
     # d3rlpy's TD3+BC have it, not min(Q₁, Q₂).
     "lvrep+td3bc+sa+q1": PAIR_SA.replace(TD3, TD3 + Q1),
     # `+sa` with a 64-dim latent (the paper's ablation of 256 against 64
     # and 128) and the random features' length scale at √64 = 8, as `+sa`'s
     # 16 is √256: the fit's networks and the critics' φ cheaper to compute.
-    "lvrep+td3bc+sa+z64": sa_with("latent_dim = 64\n").replace("length_scale = 16.0\n",
-                                                                "length_scale = 8.0\n"),
+    "lvrep+td3bc+sa+z64": fit_with(PAIR_SA, "latent_dim = 64\n").replace(
+        "length_scale = 16.0\n", "length_scale = 8.0\n"),
     # `+sa` with the advantage-weighted actor (`awr_temperature` 1, the
     # advantage standardised over its batch; not the paper's actor) in
     # place of TD3+BC's Q term and behaviour term: IQL's and AWAC's form of
@@ -425,7 +430,12 @@ LVREP_PIPELINES = {
     "lvrep+td3bc+sa+v7+m128": V7_M128,
     # `+sa+v7+m128` with `+sa+f71`'s fit (71 minibatches an epoch): both
     # time levers together, the fit at most 3,550 steps on any dataset.
-    "lvrep+td3bc+sa+v7+m128+f71": fit_with(V7_M128, F71),
+    "lvrep+td3bc+sa+v7+m128+f71": V7_M128_F71,
+    # `+sa+v7+m128+f71` with 128 transitions a train step (`batch_size`;
+    # the peers' 256): the same number of gradient steps at half the
+    # arithmetic, the probe of whether the train step's batch is a time
+    # lever that keeps the score.
+    "lvrep+td3bc+sa+v7+m128+f71+b128": sa_train_with(V7_M128_F71, "batch_size = 128\n"),
     # The pair's model and penalty under IQL's training: the critics on
     # [φ, s, a] at the data's actions only, their targets r − β b(s,a) +
     # γ V(s′) with V the expectile critic, the advantage-weighted actor on
