@@ -342,22 +342,31 @@ AWR = "awr_temperature = 1.0\n"
 IQL = AWR + "value_expectile = 0.7\n" + T0
 
 
+def after(pipeline, anchor, fields):
+    """`pipeline` with `fields` inserted after `anchor`, which must occur in
+    it exactly once: a variant whose anchor is gone or doubled fails here
+    instead of running as a copy of the setting it was made from."""
+    if pipeline.count(anchor) != 1:
+        raise ValueError(f"{anchor!r} occurs {pipeline.count(anchor)} times, not once")
+    return pipeline.replace(anchor, anchor + fields)
+
+
 def fit_with(pipeline, model):
     """A pair `pipeline` (the pair's fit) with `model`'s fields added to its fit."""
-    return pipeline.replace("kl_weight = 0.01\n", "kl_weight = 0.01\n" + model)
+    return after(pipeline, "kl_weight = 0.01\n", model)
 
 
 def sa_train_with(pipeline, fields):
     """A `+sa` `pipeline` (its train fields start with `SA`) with `fields`
     added to its train stage."""
-    return pipeline.replace(SA, SA + fields)
+    return after(pipeline, SA, fields)
 
 
 # `+sa+f71`'s fit budget (below): 71 minibatches an epoch.
 F71 = "steps_per_epoch = 71\n"
 # `+sa+v7` (below), and it with m = 128 random features.
 V7 = sa_train_with(PAIR_SA, "value_expectile = 0.7\n")
-V7_M128 = V7.replace("length_scale = 16.0\n", "length_scale = 16.0\nnum_features = 128\n")
+V7_M128 = after(V7, "length_scale = 16.0\n", "num_features = 128\n")
 # `+sa+v7+m128+f71` (below): both time levers together.
 V7_M128_F71 = fit_with(V7_M128, F71)
 
@@ -404,7 +413,7 @@ LVREP_PIPELINES = {
     "lvrep+td3bc+sa+f71": fit_with(PAIR_SA, F71),
     # `+sa` with the actor's Q term on Q₁ alone (`actor_q1`), as TD3 and
     # d3rlpy's TD3+BC have it, not min(Q₁, Q₂).
-    "lvrep+td3bc+sa+q1": PAIR_SA.replace(TD3, TD3 + Q1),
+    "lvrep+td3bc+sa+q1": after(PAIR_SA, TD3, Q1),
     # `+sa` with a 64-dim latent (the paper's ablation of 256 against 64
     # and 128) and the random features' length scale at √64 = 8, as `+sa`'s
     # 16 is √256: the fit's networks and the critics' φ cheaper to compute.
