@@ -166,6 +166,41 @@ pub fn on_one_thread<T: Send>(f: impl FnOnce() -> T + Send) -> T {
     }
 }
 
+/// A second pool of one thread for [`both`], when `threads` (the caller's
+/// pool size) has a second core to give; `None` at one thread or if a pool
+/// cannot be built.
+pub fn second_thread(threads: usize) -> Option<rayon::ThreadPool> {
+    (threads >= 2)
+        .then(|| rayon::ThreadPoolBuilder::new().num_threads(1).build().ok())
+        .flatten()
+}
+
+/// Runs `a` on this thread and `b` on `helper`'s thread at once, or `a`
+/// then `b` here without a helper. Each runs its tensor operations on its
+/// own single thread, so two independent computations give the same bits
+/// either way: only their order in time changes, never an operation.
+pub fn both<A, B: Send>(
+    helper: Option<&rayon::ThreadPool>,
+    a: impl FnOnce() -> A,
+    b: impl FnOnce() -> B + Send,
+) -> (A, B) {
+    match helper {
+        Some(pool) => {
+            let mut out_b = None;
+            let out_a = pool.in_place_scope(|s| {
+                s.spawn(|_| out_b = Some(b()));
+                a()
+            });
+            // The scope ends only when `b` has run (a panic in it resumes here).
+            (out_a, out_b.expect("the scope waits for its spawned job"))
+        }
+        None => {
+            let out_a = a();
+            (out_a, b())
+        }
+    }
+}
+
 /// Rows per forward pass when a caller hands in more (bounds memory).
 const CHUNK_ROWS: usize = 4096;
 

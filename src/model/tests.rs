@@ -555,3 +555,19 @@ fn the_model_can_be_shared_between_threads() {
     fn send_sync<T: Send + Sync>() {}
     send_sync::<LatentModel>();
 }
+
+/// `both` runs its second job on the helper's thread, a pool of one, while
+/// the first runs here; without a helper both run here, first then second.
+#[test]
+fn both_runs_the_second_job_beside_the_first() {
+    let here = std::thread::current().id();
+    let job = || (std::thread::current().id(), rayon::current_num_threads());
+    let helper = second_thread(2).expect("a second thread at two");
+    let (a, b) = on_one_thread(|| both(Some(&helper), job, job));
+    assert_eq!(a.1, 1);
+    assert_eq!(b.1, 1);
+    assert_ne!(a.0, b.0);
+    let (a, b) = both(None, job, job);
+    assert_eq!((a.0, b.0), (here, here));
+    assert!(second_thread(1).is_none());
+}

@@ -527,9 +527,11 @@ fn feature_map(
         .with_tuned_prior(config.tune_prior)
 }
 
-/// Trains a policy on `inputs` by `config`. The networks train on one
-/// thread ([`crate::model::on_one_thread`]); evaluations in MuJoCo run their
-/// episodes on as many threads as the caller's rayon pool has.
+/// Trains a policy on `inputs` by `config`. Each tensor operation runs on
+/// one thread ([`crate::model::on_one_thread`]); with two or more threads in
+/// the caller's rayon pool, each update runs two independent parts of
+/// itself at once ([`Sac::on_threads`]), to the same bits. Evaluations in
+/// MuJoCo run their episodes on as many threads as the pool has.
 pub fn train(
     inputs: &Inputs<'_>,
     config: &TrainConfig,
@@ -643,7 +645,8 @@ struct Trainer<'a> {
     noise_rng: ChaCha8Rng,
     device: Device,
     env: Option<EnvId>,
-    /// Threads for the evaluation episodes.
+    /// The caller's threads: the evaluation episodes run on them all, and
+    /// each update on two when there are two ([`Sac::on_threads`]).
     eval_threads: usize,
     /// Bytes the dataset rows' encodings may take ([`train_with`]).
     encode_once_max: usize,
@@ -839,7 +842,7 @@ impl Trainer<'_> {
     /// asks for it (its weights from their own stream).
     fn learner(&self, critics: Critics) -> Sac {
         let c = self.config;
-        let sac = Sac::new(critics, c.init_temperature, &self.device);
+        let sac = Sac::new(critics, c.init_temperature, &self.device).on_threads(self.eval_threads);
         if c.value_expectile > 0.0 {
             let mut r = rng(c.seed, stream::VALUE_INIT);
             sac.with_value(ValueNet::init(

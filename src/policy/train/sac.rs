@@ -15,8 +15,9 @@ use super::{Batch, Frame, Result, normals, scalar};
 use crate::model::elbo::matrix;
 use crate::optim::FusedAdam;
 
-/// What the critics read of (s, a).
-pub trait CriticInput {
+/// What the critics read of (s, a); `Sync`, so that an update may encode
+/// on its second thread.
+pub trait CriticInput: Sync {
     /// The critic input and r̂ of (obs, raw action), `[B, in]` and `[B, 1]`;
     /// random draws (Monte Carlo features) come from `rng`.
     fn encode(
@@ -183,6 +184,18 @@ pub struct Value {
     pub opt: ModuleOptimizer,
 }
 
+/// What the actor's loss reads besides the policy's draw at s, computed
+/// beside the critics' step.
+// One a step, moved once: its size does not matter.
+#[allow(clippy::large_enum_variant)]
+enum Reads {
+    /// The policy's actions encoded: the critic input, r̂ and b.
+    Encoded(Tensor<2>, Tensor<2>, Tensor<2>),
+    /// IQL's advantage terms min Q̄(s,a) and V(s), when the weighted actor
+    /// under the expectile critic reads no policy action.
+    Value(Tensor<2>, Tensor<2>),
+}
+
 /// The learner's state besides the actor: critics, their targets, log α and
 /// the three Adam optimisers; the expectile critic, if any.
 pub struct Sac {
@@ -193,6 +206,9 @@ pub struct Sac {
     pub critic_opt: ModuleOptimizer,
     pub alpha_opt: ModuleOptimizer,
     pub value: Option<Value>,
+    /// The second thread of [`crate::model::both`], if any (the same bits
+    /// with or without).
+    helper: Option<rayon::ThreadPool>,
     /// The last update's [`Losses`]; an update that skips the actor reports
     /// the actor's numbers from the last one that did not.
     last: Losses,
@@ -208,6 +224,7 @@ impl Sac {
             critic_opt: FusedAdam::default().init(),
             alpha_opt: FusedAdam::default().init(),
             value: None,
+            helper: None,
             last: [f64::NAN; 7],
         }
     }
@@ -219,6 +236,15 @@ impl Sac {
                 net,
                 opt: FusedAdam::default().init(),
             }),
+            ..self
+        }
+    }
+
+    /// This learner with a second thread for each update when `threads`
+    /// (the caller's pool size) gives one ([`crate::model::second_thread`]).
+    pub fn on_threads(self, threads: usize) -> Sac {
+        Sac {
+            helper: crate::model::second_thread(threads),
             ..self
         }
     }
@@ -279,34 +305,69 @@ impl Sac {
         }
         let y = (reward + b.not_done * v * hp.gamma).detach();
 
-        // The expectile critic, on the target critics at the data's actions
-        // (min Q̄ kept for the actor's advantage).
+        // The critics' step here and, on the helper thread at the same time,
+        // the expectile critic's step and the policy's draw at s: neither
+        // reads what the critics' step changes.
         let obs_n = frame.norm(b.obs.clone());
-        let mut q_bar = None;
-        if let Some(value) = self.value.as_mut() {
-            let q = self.target.min(x.clone(), r_hat.clone()).detach();
-            let u = q.clone() - value.net.forward(obs_n.clone());
-            let loss = expectile_loss(u, hp.value_expectile);
-            let grads = GradientsParams::from_grads(loss.backward(), &value.net);
-            value.net = value.opt.step(hp.critic_lr, value.net.clone(), grads);
-            q_bar = Some(q);
-        }
-
-        // Critics.
-        let data_input = (hp.awr_temperature > 0.0).then(|| (x.clone(), r_hat.clone()));
-        let (q1, q2) = self.critics.forward(x, r_hat);
-        let q_mean = scalar(q1.clone().detach().mean())?;
-        let critic_loss = (q1 - y.clone()).square().mean() + (q2 - y).square().mean();
-        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
-        let critic_l = scalar(critic_loss.detach())? / 2.0;
-        self.critics = self
-            .critic_opt
-            .step(hp.critic_lr, self.critics.clone(), grads);
+        let weighted = hp.awr_temperature > 0.0;
+        let data_input = weighted.then(|| (x.clone(), r_hat.clone()));
+        let value_input = self.value.is_some().then(|| (x.clone(), r_hat.clone()));
+        let Sac {
+            critics,
+            target,
+            critic_opt,
+            value,
+            helper,
+            ..
+        } = self;
+        let actor_ref = &*actor;
+        let (critic_step, policy) = crate::model::both(
+            helper.as_ref(),
+            || -> Result<(f64, f64)> {
+                let (q1, q2) = critics.forward(x, r_hat);
+                let q_mean = scalar(q1.clone().detach().mean())?;
+                let critic_loss = (q1 - y.clone()).square().mean() + (q2 - y).square().mean();
+                let grads = GradientsParams::from_grads(critic_loss.backward(), &*critics);
+                let critic_l = scalar(critic_loss.detach())? / 2.0;
+                *critics = critic_opt.step(hp.critic_lr, critics.clone(), grads);
+                Ok((q_mean, critic_l))
+            },
+            || {
+                // The expectile critic, on the target critics at the data's
+                // actions (min Q̄ kept for the actor's advantage).
+                let q_bar = value.as_mut().zip(value_input).map(|(value, (x, r_hat))| {
+                    let q = target.min(x, r_hat).detach();
+                    let u = q.clone() - value.net.forward(obs_n.clone());
+                    let loss = expectile_loss(u, hp.value_expectile);
+                    let grads = GradientsParams::from_grads(loss.backward(), &value.net);
+                    value.net = value.opt.step(hp.critic_lr, value.net.clone(), grads);
+                    q
+                });
+                hp.update_actor.then(|| {
+                    let e = matrix(normals(noise, rows * ad), rows, ad, device);
+                    let draw = actor_ref.sample(obs_n.clone(), e);
+                    let reads = match (value.as_ref(), q_bar) {
+                        (Some(value), Some(q_bar)) if weighted => {
+                            Reads::Value(q_bar, value.net.forward(obs_n))
+                        }
+                        _ => {
+                            // Detached for the weighted actor, which takes
+                            // no gradient through Q.
+                            let a = draw.action.clone();
+                            let a = if weighted { a.detach() } else { a };
+                            let (x_pi, r_pi) = input.encode(b.obs, frame.raw(a), noise);
+                            let b_pi = input.penalty(x_pi.clone());
+                            Reads::Encoded(x_pi, r_pi, b_pi)
+                        }
+                    };
+                    (draw, reads)
+                })
+            },
+        );
+        let (q_mean, critic_l) = critic_step?;
 
         // Actor and temperature, unless this update skips them.
-        let (actor_l, alpha_v, b_pi, share) = if hp.update_actor {
-            let e = matrix(normals(noise, rows * ad), rows, ad, device);
-            let draw = actor.sample(obs_n.clone(), e);
+        let (actor_l, alpha_v, b_pi, share) = if let Some((draw, reads)) = policy {
             let frozen = self.critics.frozen();
             let q = |x: Tensor<2>, r: Tensor<2>| {
                 if hp.actor_q1 {
@@ -315,34 +376,32 @@ impl Sac {
                     frozen.min(x, r)
                 }
             };
-            let (actor_loss, b_pi, share) = match data_input {
-                // The weighted behaviour term: no gradient through Q. The
-                // advantage is min Q̄(s,a) − V(s) (IQL's), or Q(s,a) −
-                // Q(s,π(s)).
-                Some((x, r_hat)) => {
-                    let (q_data, baseline, b_pi) = match (&self.value, q_bar) {
-                        (Some(value), Some(q_bar)) => (q_bar, value.net.forward(obs_n), None),
-                        _ => {
-                            let a_pi = frame.raw(draw.action.clone().detach());
-                            let (x_pi, r_pi) = input.encode(b.obs, a_pi, noise);
-                            let b_pi = input.penalty(x_pi.clone());
-                            (q(x, r_hat), q(x_pi, r_pi), Some(b_pi))
-                        }
-                    };
-                    let adv = (q_data - baseline).detach();
-                    let w = advantage_weights(adv, hp.awr_temperature, hp.awr_max_weight)?;
-                    let share = effective_share(w.clone())?;
-                    let bc = (draw.action.clone() - frame.unit(logged))
-                        .square()
-                        .mean_dim(1);
-                    let loss = (alpha * draw.log_prob.clone()).mean() + (w * bc).mean();
-                    (loss, b_pi, share)
+            // The weighted behaviour term of an advantage (no gradient
+            // through Q).
+            let weighted_loss = |q_data: Tensor<2>, baseline: Tensor<2>| -> Result<_> {
+                let adv = (q_data - baseline).detach();
+                let w = advantage_weights(adv, hp.awr_temperature, hp.awr_max_weight)?;
+                let share = effective_share(w.clone())?;
+                let bc = (draw.action.clone() - frame.unit(logged.clone()))
+                    .square()
+                    .mean_dim(1);
+                let loss = (alpha.clone() * draw.log_prob.clone()).mean() + (w * bc).mean();
+                Ok((loss, share))
+            };
+            let (actor_loss, b_pi, share) = match (reads, data_input) {
+                // IQL's advantage min Q̄(s,a) − V(s).
+                (Reads::Value(q_data, baseline), _) => {
+                    let (loss, share) = weighted_loss(q_data, baseline)?;
+                    (loss, None, share)
                 }
-                None => {
-                    let (x_pi, r_pi) = input.encode(b.obs, frame.raw(draw.action.clone()), noise);
-                    let b_pi = input.penalty(x_pi.clone());
+                // The advantage Q(s,a) − Q(s,π(s)).
+                (Reads::Encoded(x_pi, r_pi, b_pi), Some((x, r_hat))) => {
+                    let (loss, share) = weighted_loss(q(x, r_hat), q(x_pi, r_pi))?;
+                    (loss, Some(b_pi), share)
+                }
+                (Reads::Encoded(x_pi, r_pi, b_pi), None) => {
                     let q_pi = q(x_pi, r_pi);
-                    let mut actor_loss = alpha * draw.log_prob.clone() - q_pi.clone();
+                    let mut actor_loss = alpha.clone() * draw.log_prob.clone() - q_pi.clone();
                     if hp.actor_b != 0.0 {
                         actor_loss = actor_loss + b_pi.clone() * hp.actor_b;
                     }

@@ -3,7 +3,7 @@
 //! exported actor against the policy format's own forward pass, Polyak
 //! averaging; and bit-reproducibility of a whole (short) run.
 
-use std::cell::RefCell;
+use std::sync::Mutex;
 
 use burn::tensor::Device;
 use rand::SeedableRng;
@@ -565,6 +565,85 @@ fn the_same_seed_gives_the_same_policy_bits() {
     }
 }
 
+/// An update on two threads (the critics' step beside the expectile
+/// critic's and the policy's draw, [`sac::Sac::on_threads`]) gives the bits
+/// and the logged numbers of one thread, for each actor and critic the
+/// update has: Monte Carlo features, so that the second thread draws noise.
+#[test]
+fn two_threads_give_the_bits_of_one() {
+    let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::MonteCarlo);
+    let meta = no_env_meta(&data);
+    let inputs = Inputs {
+        data: &data,
+        meta: &meta,
+        lvrep: Some((&model, &penalty)),
+    };
+    let base = || TrainConfig {
+        actor_every: 2,
+        ..tiny_config(Algo::LvrepSac, Pessimism::PenalisedBootstrap, 7)
+    };
+    for (what, config) in [
+        ("lvrep_sac", base()),
+        (
+            "+sa+v7",
+            TrainConfig {
+                critic_state_action: true,
+                bc_weight: 0.4,
+                value_expectile: 0.7,
+                ..base()
+            },
+        ),
+        (
+            "weighted, Q baseline",
+            TrainConfig {
+                awr_temperature: 1.0,
+                ..base()
+            },
+        ),
+        (
+            "weighted, V baseline",
+            TrainConfig {
+                awr_temperature: 1.0,
+                value_expectile: 0.7,
+                ..base()
+            },
+        ),
+        (
+            "sac",
+            TrainConfig {
+                algo: Algo::Sac,
+                ..base()
+            },
+        ),
+    ] {
+        let on = |threads| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| train(&inputs, &config, &NoProgress).unwrap())
+        };
+        let (one, two) = (on(1), on(2));
+        assert_eq!(bits(&one.last), bits(&two.last), "{what}");
+        // Every logged number but the wall time.
+        let logged = |o: &TrainOutput| {
+            o.curve
+                .iter()
+                .map(|r| {
+                    format!(
+                        "{:?}",
+                        CurveRow {
+                            seconds: 0.0,
+                            ..r.clone()
+                        }
+                    )
+                })
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(logged(&one), logged(&two), "{what}");
+    }
+}
+
 /// A batch drawn from a table with its rows' encodings carries, for each
 /// of its rows, the x, r̂ and b that encoding the batch gives, bit for bit.
 #[test]
@@ -964,7 +1043,7 @@ fn the_expectile_loss_weighs_residuals_above_by_tau() {
 #[test]
 fn the_expectile_critic_reads_logged_actions_only_and_fits_the_expectile() {
     /// [`sac::StateAction`] that keeps every action it encodes.
-    struct Recorded(RefCell<Vec<Vec<f32>>>);
+    struct Recorded(Mutex<Vec<Vec<f32>>>);
     impl sac::CriticInput for Recorded {
         fn encode(
             &self,
@@ -972,7 +1051,7 @@ fn the_expectile_critic_reads_logged_actions_only_and_fits_the_expectile() {
             act: Tensor<2>,
             rng: &mut ChaCha8Rng,
         ) -> (Tensor<2>, Tensor<2>) {
-            self.0.borrow_mut().push(read(act.clone()).unwrap());
+            self.0.lock().unwrap().push(read(act.clone()).unwrap());
             sac::StateAction(None).encode(obs, act, rng)
         }
         fn penalty(&self, x: Tensor<2>) -> Tensor<2> {
@@ -1011,7 +1090,7 @@ fn the_expectile_critic_reads_logged_actions_only_and_fits_the_expectile() {
     }
     let mean = q.iter().map(|&q| f64::from(q)).sum::<f64>() / rows as f64;
     assert!(lo > mean + 1e-3, "the expectile {lo} above the mean {mean}");
-    let input = Recorded(RefCell::new(Vec::new()));
+    let input = Recorded(Mutex::new(Vec::new()));
     let mut sac = Sac::new(critics.clone(), 1e-3, &d).with_value(ValueNet::init(
         od,
         &[16],
@@ -1035,7 +1114,7 @@ fn the_expectile_critic_reads_logged_actions_only_and_fits_the_expectile() {
         sac.critics = critics.clone();
         sac.target = critics.frozen();
     }
-    for a in input.0.borrow().iter() {
+    for a in input.0.lock().unwrap().iter() {
         assert_eq!(a, &act, "a critic read an action not logged");
     }
     let v = read(
