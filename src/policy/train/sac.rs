@@ -184,6 +184,27 @@ pub struct Value {
     pub opt: ModuleOptimizer,
 }
 
+impl Value {
+    /// One expectile step of V(s) (`obs_n`, normalised) towards min Q̄ of
+    /// the `target` critics at the batch's own actions (input `x`, `r_hat`);
+    /// returns that min Q̄, for the weighted actor's advantage.
+    fn step(
+        &mut self,
+        target: &Critics,
+        x: Tensor<2>,
+        r_hat: Tensor<2>,
+        obs_n: Tensor<2>,
+        hp: &Hyper,
+    ) -> Tensor<2> {
+        let q = target.min(x, r_hat).detach();
+        let u = q.clone() - self.net.forward(obs_n);
+        let loss = expectile_loss(u, hp.value_expectile);
+        let grads = GradientsParams::from_grads(loss.backward(), &self.net);
+        self.net = self.opt.step(hp.critic_lr, self.net.clone(), grads);
+        q
+    }
+}
+
 /// What the actor's loss reads besides the policy's draw at s, computed
 /// beside the critics' step.
 // One a step, moved once: its size does not matter.
@@ -305,50 +326,44 @@ impl Sac {
         }
         let y = (reward + b.not_done * v * hp.gamma).detach();
 
-        // The critics' step here and, on the helper thread at the same time,
-        // the expectile critic's step and the policy's draw at s: neither
-        // reads what the critics' step changes.
+        // Two rounds, each of two parts that read nothing the other
+        // changes, the second part on the helper thread if there is one:
+        // the critics' step beside the policy's draw at s, then the actor's
+        // step beside the expectile critic's. The weighted actor reads V's
+        // new advantage, and an update without the actor has no second
+        // round: V's step then joins the first.
         let obs_n = frame.norm(b.obs.clone());
         let weighted = hp.awr_temperature > 0.0;
         let data_input = weighted.then(|| (x.clone(), r_hat.clone()));
-        let value_input = self.value.is_some().then(|| (x.clone(), r_hat.clone()));
-        let Sac {
-            critics,
-            target,
-            critic_opt,
-            value,
-            helper,
-            ..
-        } = self;
+        let mut value_input = self.value.is_some().then(|| (x.clone(), r_hat.clone()));
+        let value_first = weighted || !hp.update_actor;
         let actor_ref = &*actor;
         let (critic_step, policy) = crate::model::both(
-            helper.as_ref(),
+            self.helper.as_ref(),
             || -> Result<(f64, f64)> {
-                let (q1, q2) = critics.forward(x, r_hat);
+                let (q1, q2) = self.critics.forward(x, r_hat);
                 let q_mean = scalar(q1.clone().detach().mean())?;
                 let critic_loss = (q1 - y.clone()).square().mean() + (q2 - y).square().mean();
-                let grads = GradientsParams::from_grads(critic_loss.backward(), &*critics);
+                let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
                 let critic_l = scalar(critic_loss.detach())? / 2.0;
-                *critics = critic_opt.step(hp.critic_lr, critics.clone(), grads);
+                self.critics = self
+                    .critic_opt
+                    .step(hp.critic_lr, self.critics.clone(), grads);
                 Ok((q_mean, critic_l))
             },
             || {
-                // The expectile critic, on the target critics at the data's
-                // actions (min Q̄ kept for the actor's advantage).
-                let q_bar = value.as_mut().zip(value_input).map(|(value, (x, r_hat))| {
-                    let q = target.min(x, r_hat).detach();
-                    let u = q.clone() - value.net.forward(obs_n.clone());
-                    let loss = expectile_loss(u, hp.value_expectile);
-                    let grads = GradientsParams::from_grads(loss.backward(), &value.net);
-                    value.net = value.opt.step(hp.critic_lr, value.net.clone(), grads);
-                    q
-                });
+                let q_bar = match (self.value.as_mut(), value_first) {
+                    (Some(value), true) => value_input
+                        .take()
+                        .map(|(x, r_hat)| value.step(&self.target, x, r_hat, obs_n.clone(), hp)),
+                    _ => None,
+                };
                 hp.update_actor.then(|| {
                     let e = matrix(normals(noise, rows * ad), rows, ad, device);
                     let draw = actor_ref.sample(obs_n.clone(), e);
-                    let reads = match (value.as_ref(), q_bar) {
+                    let reads = match (self.value.as_ref(), q_bar) {
                         (Some(value), Some(q_bar)) if weighted => {
-                            Reads::Value(q_bar, value.net.forward(obs_n))
+                            Reads::Value(q_bar, value.net.forward(obs_n.clone()))
                         }
                         _ => {
                             // Detached for the weighted actor, which takes
@@ -367,79 +382,89 @@ impl Sac {
         let (q_mean, critic_l) = critic_step?;
 
         // Actor and temperature, unless this update skips them.
-        let (actor_l, alpha_v, b_pi, share) = if let Some((draw, reads)) = policy {
-            let frozen = self.critics.frozen();
-            let q = |x: Tensor<2>, r: Tensor<2>| {
-                if hp.actor_q1 {
-                    frozen.first(x, r)
-                } else {
-                    frozen.min(x, r)
-                }
-            };
-            // The weighted behaviour term of an advantage (no gradient
-            // through Q).
-            let weighted_loss = |q_data: Tensor<2>, baseline: Tensor<2>| -> Result<_> {
-                let adv = (q_data - baseline).detach();
-                let w = advantage_weights(adv, hp.awr_temperature, hp.awr_max_weight)?;
-                let share = effective_share(w.clone())?;
-                let bc = (draw.action.clone() - frame.unit(logged.clone()))
-                    .square()
-                    .mean_dim(1);
-                let loss = (alpha.clone() * draw.log_prob.clone()).mean() + (w * bc).mean();
-                Ok((loss, share))
-            };
-            let (actor_loss, b_pi, share) = match (reads, data_input) {
-                // IQL's advantage min Q̄(s,a) − V(s).
-                (Reads::Value(q_data, baseline), _) => {
-                    let (loss, share) = weighted_loss(q_data, baseline)?;
-                    (loss, None, share)
-                }
-                // The advantage Q(s,a) − Q(s,π(s)).
-                (Reads::Encoded(x_pi, r_pi, b_pi), Some((x, r_hat))) => {
-                    let (loss, share) = weighted_loss(q(x, r_hat), q(x_pi, r_pi))?;
-                    (loss, Some(b_pi), share)
-                }
-                (Reads::Encoded(x_pi, r_pi, b_pi), None) => {
-                    let q_pi = q(x_pi, r_pi);
-                    let mut actor_loss = alpha.clone() * draw.log_prob.clone() - q_pi.clone();
-                    if hp.actor_b != 0.0 {
-                        actor_loss = actor_loss + b_pi.clone() * hp.actor_b;
+        let (actor_step, ()) = crate::model::both(
+            self.helper.as_ref().filter(|_| value_input.is_some()),
+            || -> Result<[f64; 4]> {
+                let Some((draw, reads)) = policy else {
+                    let [_, actor_l, alpha_v, _, _, b_pi, share] = self.last;
+                    return Ok([actor_l, alpha_v, b_pi, share]);
+                };
+                let frozen = self.critics.frozen();
+                let q = |x: Tensor<2>, r: Tensor<2>| {
+                    if hp.actor_q1 {
+                        frozen.first(x, r)
+                    } else {
+                        frozen.min(x, r)
                     }
-                    let mut actor_loss = actor_loss.mean();
-                    if hp.bc_weight > 0.0 {
-                        let scale = 1.0 / scalar(q_pi.detach().abs().mean())?.max(1e-6);
-                        let bc = (draw.action.clone() - frame.unit(logged)).square().mean();
-                        actor_loss = actor_loss * scale + bc * hp.bc_weight;
+                };
+                // The weighted behaviour term of an advantage (no gradient
+                // through Q).
+                let weighted_loss = |q_data: Tensor<2>, baseline: Tensor<2>| -> Result<_> {
+                    let adv = (q_data - baseline).detach();
+                    let w = advantage_weights(adv, hp.awr_temperature, hp.awr_max_weight)?;
+                    let share = effective_share(w.clone())?;
+                    let bc = (draw.action.clone() - frame.unit(logged.clone()))
+                        .square()
+                        .mean_dim(1);
+                    let loss = (alpha.clone() * draw.log_prob.clone()).mean() + (w * bc).mean();
+                    Ok((loss, share))
+                };
+                let (actor_loss, b_pi, share) = match (reads, data_input) {
+                    // IQL's advantage min Q̄(s,a) − V(s).
+                    (Reads::Value(q_data, baseline), _) => {
+                        let (loss, share) = weighted_loss(q_data, baseline)?;
+                        (loss, None, share)
                     }
-                    (actor_loss, Some(b_pi), f64::NAN)
-                }
-            };
-            let grads = GradientsParams::from_grads(actor_loss.backward(), &*actor);
-            let actor_l = scalar(actor_loss.detach())?;
-            *actor = self.actor_opt.step(hp.actor_lr, actor.clone(), grads);
+                    // The advantage Q(s,a) − Q(s,π(s)).
+                    (Reads::Encoded(x_pi, r_pi, b_pi), Some((x, r_hat))) => {
+                        let (loss, share) = weighted_loss(q(x, r_hat), q(x_pi, r_pi))?;
+                        (loss, Some(b_pi), share)
+                    }
+                    (Reads::Encoded(x_pi, r_pi, b_pi), None) => {
+                        let q_pi = q(x_pi, r_pi);
+                        let mut actor_loss = alpha.clone() * draw.log_prob.clone() - q_pi.clone();
+                        if hp.actor_b != 0.0 {
+                            actor_loss = actor_loss + b_pi.clone() * hp.actor_b;
+                        }
+                        let mut actor_loss = actor_loss.mean();
+                        if hp.bc_weight > 0.0 {
+                            let scale = 1.0 / scalar(q_pi.detach().abs().mean())?.max(1e-6);
+                            let bc = (draw.action.clone() - frame.unit(logged)).square().mean();
+                            actor_loss = actor_loss * scale + bc * hp.bc_weight;
+                        }
+                        (actor_loss, Some(b_pi), f64::NAN)
+                    }
+                };
+                let grads = GradientsParams::from_grads(actor_loss.backward(), &*actor);
+                let actor_l = scalar(actor_loss.detach())?;
+                *actor = self.actor_opt.step(hp.actor_lr, actor.clone(), grads);
 
-            let logp = draw.log_prob.detach();
-            let alpha_loss = (self.log_alpha.value.val().reshape([1, 1])
-                * (logp + hp.target_entropy))
-                .mean()
-                .neg();
-            let grads = GradientsParams::from_grads(alpha_loss.backward(), &self.log_alpha);
-            self.log_alpha = self
-                .alpha_opt
-                .step(hp.alpha_lr, self.log_alpha.clone(), grads);
-            (
-                actor_l,
-                scalar(self.log_alpha.value.val().exp().detach())?,
-                match b_pi {
-                    Some(b_pi) => scalar(b_pi.detach().mean())?,
-                    None => f64::NAN,
-                },
-                share,
-            )
-        } else {
-            let [_, actor_l, alpha_v, _, _, b_pi, share] = self.last;
-            (actor_l, alpha_v, b_pi, share)
-        };
+                let logp = draw.log_prob.detach();
+                let alpha_loss = (self.log_alpha.value.val().reshape([1, 1])
+                    * (logp + hp.target_entropy))
+                    .mean()
+                    .neg();
+                let grads = GradientsParams::from_grads(alpha_loss.backward(), &self.log_alpha);
+                self.log_alpha = self
+                    .alpha_opt
+                    .step(hp.alpha_lr, self.log_alpha.clone(), grads);
+                Ok([
+                    actor_l,
+                    scalar(self.log_alpha.value.val().exp().detach())?,
+                    match b_pi {
+                        Some(b_pi) => scalar(b_pi.detach().mean())?,
+                        None => f64::NAN,
+                    },
+                    share,
+                ])
+            },
+            || {
+                if let (Some(value), Some((x, r_hat))) = (self.value.as_mut(), value_input) {
+                    value.step(&self.target, x, r_hat, obs_n, hp);
+                }
+            },
+        );
+        let [actor_l, alpha_v, b_pi, share] = actor_step?;
 
         self.target = self.target.clone().soft_update(&self.critics, hp.tau);
         self.last = [
