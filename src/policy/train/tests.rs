@@ -565,10 +565,12 @@ fn the_same_seed_gives_the_same_policy_bits() {
     }
 }
 
-/// An update on two threads (the critics' step beside the expectile
-/// critic's and the policy's draw, [`sac::Sac::on_threads`]) gives the bits
-/// and the logged numbers of one thread, for each actor and critic the
-/// update has: Monte Carlo features, so that the second thread draws noise.
+/// An update on two threads ([`sac::Sac::on_threads`]: the critics' step
+/// beside the policy's draw, then the actor's step beside the expectile
+/// critic's) gives the bits and the logged numbers of one thread, for each
+/// actor and critic the update has: Monte Carlo features, so that the
+/// second thread draws noise; a policy delay, so that some updates skip
+/// the actor.
 #[test]
 fn two_threads_give_the_bits_of_one() {
     let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::MonteCarlo);
