@@ -505,6 +505,20 @@ fn no_env_meta(data: &Transitions) -> DatasetMeta {
     }
 }
 
+/// `train`'s inputs of `data` with a latent model and its penalty.
+fn lvrep_inputs<'a>(
+    data: &'a Transitions,
+    meta: &'a DatasetMeta,
+    model: &'a LatentModel,
+    penalty: &'a Penalty,
+) -> Inputs<'a> {
+    Inputs {
+        data,
+        meta,
+        lvrep: Some((model, penalty)),
+    }
+}
+
 fn bits(s: &Snapshot) -> Vec<(String, Vec<u32>)> {
     s.tensors
         .iter()
@@ -519,11 +533,7 @@ fn bits(s: &Snapshot) -> Vec<(String, Vec<u32>)> {
 fn the_same_seed_gives_the_same_policy_bits() {
     let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::MonteCarlo);
     let meta = no_env_meta(&data);
-    let inputs = Inputs {
-        data: &data,
-        meta: &meta,
-        lvrep: Some((&model, &penalty)),
-    };
+    let inputs = lvrep_inputs(&data, &meta, &model, &penalty);
     for (algo, p, k, learn_features) in [
         (Algo::Bc, Pessimism::PenalisedBootstrap, 0, false),
         (Algo::Sac, Pessimism::PenalisedBootstrap, 0, false),
@@ -575,11 +585,7 @@ fn the_same_seed_gives_the_same_policy_bits() {
 fn two_threads_give_the_bits_of_one() {
     let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::MonteCarlo);
     let meta = no_env_meta(&data);
-    let inputs = Inputs {
-        data: &data,
-        meta: &meta,
-        lvrep: Some((&model, &penalty)),
-    };
+    let inputs = lvrep_inputs(&data, &meta, &model, &penalty);
     let base = || TrainConfig {
         actor_every: 2,
         ..tiny_config(Algo::LvrepSac, Pessimism::PenalisedBootstrap, 7)
@@ -685,11 +691,7 @@ fn encoding_the_rows_once_changes_no_bit() {
     for kind in [LatentKind::Gaussian, LatentKind::Categorical] {
         let (model, penalty, data) = fitted(kind, FeatureMode::ClosedForm);
         let meta = no_env_meta(&data);
-        let inputs = Inputs {
-            data: &data,
-            meta: &meta,
-            lvrep: Some((&model, &penalty)),
-        };
+        let inputs = lvrep_inputs(&data, &meta, &model, &penalty);
         let gaussian = kind == LatentKind::Gaussian;
         for (critic_latent, critic_state_action, learn_features) in [
             (false, false, false),
@@ -796,11 +798,7 @@ fn the_behaviour_term_pulls_the_policy_to_the_data() {
         data.action[i * 2 + 1] = -0.3;
     }
     let meta = no_env_meta(&data);
-    let inputs = Inputs {
-        data: &data,
-        meta: &meta,
-        lvrep: Some((&model, &penalty)),
-    };
+    let inputs = lvrep_inputs(&data, &meta, &model, &penalty);
     let distance = |bc_weight: f64| {
         let config = TrainConfig {
             steps: 300,
@@ -866,11 +864,7 @@ fn target_smoothing_clips_the_noise_then_the_action() {
 fn actor_every_delays_the_actor_and_target_noise_enters() {
     let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
     let meta = no_env_meta(&data);
-    let inputs = Inputs {
-        data: &data,
-        meta: &meta,
-        lvrep: Some((&model, &penalty)),
-    };
+    let inputs = lvrep_inputs(&data, &meta, &model, &penalty);
     for algo in [Algo::Sac, Algo::LvrepSac] {
         let run = |steps, actor_every, target_noise| {
             let config = TrainConfig {
@@ -905,11 +899,7 @@ fn actor_every_delays_the_actor_and_target_noise_enters() {
 fn the_advantage_weighted_actor_repeats_and_logs_its_weights_share() {
     let (model, penalty, data) = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
     let meta = no_env_meta(&data);
-    let inputs = Inputs {
-        data: &data,
-        meta: &meta,
-        lvrep: Some((&model, &penalty)),
-    };
+    let inputs = lvrep_inputs(&data, &meta, &model, &penalty);
     for algo in [Algo::Sac, Algo::LvrepSac] {
         let run = |seed, awr_temperature, value_expectile| {
             let config = TrainConfig {
