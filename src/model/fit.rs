@@ -5,19 +5,22 @@
 //! Every random choice comes from one root seed ([`ModelConfig::seed`]) in
 //! separate ChaCha8 streams (split, initialisation, minibatch order,
 //! training noise, validation noise), so a fit is a pure function of the
-//! data, the config and the thread count. The validation noise stream is
-//! restarted every epoch: each epoch is scored on the same draws, and
-//! differences between epochs are the model's, not the noise's.
+//! data and the config. The validation noise stream is restarted every
+//! epoch: each epoch is scored on the same draws, and differences between
+//! epochs are the model's, not the noise's. With a second thread each
+//! epoch's validation runs beside the next epoch's training, to the same
+//! bits (every tensor operation stays on one thread).
 //!
 //! Minibatches are gathered from the one in-memory [`Transitions`] by a
 //! permutation of row indices, normalised on the fly; the dataset is never
 //! copied.
 
 use std::collections::BTreeSet;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::GradientsParams;
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -30,7 +33,7 @@ use super::net::{self, Dims, Networks};
 use super::normalise::Normaliser;
 use super::{Error, LatentModel, Result};
 use crate::dataset::{DatasetMeta, Transitions};
-use crate::progress::{Progress, interrupted};
+use crate::progress::{Progress, Task, interrupted};
 
 /// Rows per forward pass of the validation metrics.
 const EVAL_CHUNK: usize = 2048;
@@ -247,14 +250,138 @@ pub fn fit(
     config: &ModelConfig,
     progress: &dyn Progress,
 ) -> Result<FitOutput> {
-    super::on_one_thread(|| fit_on_this_thread(data, meta, config, progress))
+    let helper = super::second_thread(rayon::current_num_threads());
+    super::on_one_thread(|| fit_on_this_thread(data, meta, config, progress, helper.as_ref()))
 }
 
+/// The training side of a fit, carried from epoch to epoch: the networks,
+/// their optimiser, the minibatch order and the training noise.
+struct Training<'a> {
+    data: &'a Transitions,
+    stats: &'a Normaliser,
+    config: &'a ModelConfig,
+    dims: Dims,
+    device: Device,
+    net: Networks,
+    optim: ModuleOptimizer,
+    order: Vec<usize>,
+    cursor: usize,
+    order_rng: ChaCha8Rng,
+    noise_rng: ChaCha8Rng,
+    batch: usize,
+    steps_per_epoch: usize,
+    /// Optimiser steps so far, over all epochs.
+    steps: u64,
+}
+
+/// An epoch trained, waiting for its validation.
+struct Trained {
+    epoch: usize,
+    steps: u64,
+    train: TermMeans,
+    train_seconds: f64,
+    snapshot: Networks,
+}
+
+impl Training<'_> {
+    /// Epoch `epoch`'s training steps; `None` if `stop` is raised first
+    /// (the last epoch's validation ended the fit: this one is not kept).
+    fn epoch(
+        &mut self,
+        epoch: usize,
+        stop: &AtomicBool,
+        task: &dyn Task,
+    ) -> Result<Option<Trained>> {
+        let (config, dims) = (self.config, self.dims);
+        let t0 = Instant::now();
+        let mut sums = [0f64; 4];
+        let mut rows_seen = 0usize;
+        for step in 0..self.steps_per_epoch {
+            if interrupted() {
+                return Err(Error::Interrupted);
+            }
+            if stop.load(Ordering::Relaxed) {
+                return Ok(None);
+            }
+            if self.cursor == 0 {
+                self.order.shuffle(&mut self.order_rng);
+            }
+            let end = (self.cursor + self.batch).min(self.order.len());
+            let rows = &self.order[self.cursor..end];
+            self.cursor = if end == self.order.len() { 0 } else { end };
+
+            let b = gather(self.data, rows, self.stats, &self.device);
+            let noise = elbo::draw_noise(config, rows.len(), &mut self.noise_rng);
+            let noise = elbo::matrix(noise, rows.len(), dims.z_dim, &self.device);
+            let pass = elbo::elbo(&self.net, &b, noise, config);
+            let t = &pass.terms;
+            let means = Tensor::cat(
+                vec![
+                    t.elbo.clone().detach().mean(),
+                    t.state_ll.clone().detach().mean(),
+                    t.reward_ll.clone().detach().mean(),
+                    t.kl.clone().detach().mean(),
+                ],
+                0,
+            );
+            let loss = t.elbo.clone().mean().neg();
+            let grads = GradientsParams::from_grads(loss.backward(), &self.net);
+            self.net = self.optim.step(config.lr, self.net.clone(), grads);
+            self.steps += 1;
+
+            let means = net::read(means)?;
+            if !means[0].is_finite() {
+                return Err(Error::Diverged {
+                    epoch,
+                    step: self.steps,
+                    value: means[0] as f64,
+                });
+            }
+            for (s, m) in sums.iter_mut().zip(&means) {
+                *s += *m as f64 * rows.len() as f64;
+            }
+            rows_seen += rows.len();
+            if step % 50 == 49 {
+                let r = rows_seen as f64;
+                task.set_message(format!(
+                    "epoch {epoch}/{}: step {}/{} elbo {:.3} recon {:.3} reward {:.3} kl {:.3}",
+                    config.epochs,
+                    step + 1,
+                    self.steps_per_epoch,
+                    sums[0] / r,
+                    sums[1] / r,
+                    sums[2] / r,
+                    sums[3] / r
+                ));
+            }
+        }
+        let r = rows_seen.max(1) as f64;
+        Ok(Some(Trained {
+            epoch,
+            steps: self.steps,
+            train: TermMeans {
+                elbo: sums[0] / r,
+                state_ll: sums[1] / r,
+                reward_ll: sums[2] / r,
+                kl: sums[3] / r,
+            },
+            train_seconds: t0.elapsed().as_secs_f64(),
+            snapshot: self.net.valid(),
+        }))
+    }
+}
+
+/// Each epoch's validation runs beside the next epoch's training, on
+/// `helper`'s thread if there is one (else first): the training never
+/// reads the validation, which only picks the best epoch and may stop the
+/// fit, so the fit has the same bits either way; an epoch trained past the
+/// one that stops it is dropped.
 fn fit_on_this_thread(
     data: &Transitions,
     meta: &DatasetMeta,
     config: &ModelConfig,
     progress: &dyn Progress,
+    helper: Option<&rayon::ThreadPool>,
 ) -> Result<FitOutput> {
     check_inputs(data, meta, config)?;
     let (train_rows, val_rows, split) = split(data, config.validation_fraction, config.seed)?;
@@ -278,109 +405,50 @@ fn fit_on_this_thread(
     }
     let dims = Dims::new(data.obs_dim, data.act_dim, config);
     let device = training_device();
-    let mut net = Networks::init(
-        dims,
-        &config.hidden,
-        &mut rng(config.seed, stream::INIT),
-        &device,
-    );
-    let mut optim = crate::optim::FusedAdam::of(config).init();
     let baselines = (!val_rows.is_empty()).then(|| baselines(data, &val_rows, &stats));
-
     let batch = config.batch_size.min(train_rows.len());
-    let steps_per_epoch = config
-        .steps_per_epoch
-        .unwrap_or_else(|| train_rows.len().div_ceil(batch));
-    let mut order = train_rows.clone();
-    let mut cursor = 0usize;
-    let mut order_rng = rng(config.seed, stream::ORDER);
-    let mut noise_rng = rng(config.seed, stream::NOISE);
+    let mut training = Training {
+        data,
+        stats: &stats,
+        config,
+        dims,
+        net: Networks::init(
+            dims,
+            &config.hidden,
+            &mut rng(config.seed, stream::INIT),
+            &device,
+        ),
+        device,
+        optim: crate::optim::FusedAdam::of(config).init(),
+        steps_per_epoch: config
+            .steps_per_epoch
+            .unwrap_or_else(|| train_rows.len().div_ceil(batch)),
+        order: train_rows,
+        cursor: 0,
+        order_rng: rng(config.seed, stream::ORDER),
+        noise_rng: rng(config.seed, stream::NOISE),
+        batch,
+        steps: 0,
+    };
 
     let task = progress.task("fit", Some(config.epochs as u64));
     let mut epochs = Vec::new();
     let mut best: Option<(f64, usize, Networks)> = None;
     let mut since_best = 0usize;
     let mut stopped_early = false;
-    let mut steps = 0u64;
-    for epoch in 1..=config.epochs {
-        let t0 = Instant::now();
-        let mut sums = [0f64; 4];
-        let mut rows_seen = 0usize;
-        for step in 0..steps_per_epoch {
-            if interrupted() {
-                return Err(Error::Interrupted);
-            }
-            if cursor == 0 {
-                order.shuffle(&mut order_rng);
-            }
-            let end = (cursor + batch).min(order.len());
-            let rows = &order[cursor..end];
-            cursor = if end == order.len() { 0 } else { end };
-
-            let b = gather(data, rows, &stats, &device);
-            let noise = elbo::draw_noise(config, rows.len(), &mut noise_rng);
-            let noise = elbo::matrix(noise, rows.len(), dims.z_dim, &device);
-            let pass = elbo::elbo(&net, &b, noise, config);
-            let t = &pass.terms;
-            let means = Tensor::cat(
-                vec![
-                    t.elbo.clone().detach().mean(),
-                    t.state_ll.clone().detach().mean(),
-                    t.reward_ll.clone().detach().mean(),
-                    t.kl.clone().detach().mean(),
-                ],
-                0,
-            );
-            let loss = t.elbo.clone().mean().neg();
-            let grads = GradientsParams::from_grads(loss.backward(), &net);
-            net = optim.step(config.lr, net, grads);
-            steps += 1;
-
-            let means = net::read(means)?;
-            if !means[0].is_finite() {
-                return Err(Error::Diverged {
-                    epoch,
-                    step: steps,
-                    value: means[0] as f64,
-                });
-            }
-            for (s, m) in sums.iter_mut().zip(&means) {
-                *s += *m as f64 * rows.len() as f64;
-            }
-            rows_seen += rows.len();
-            if step % 50 == 49 {
-                let r = rows_seen as f64;
-                task.set_message(format!(
-                    "epoch {epoch}/{}: step {}/{steps_per_epoch} elbo {:.3} recon {:.3} reward {:.3} kl {:.3}",
-                    config.epochs,
-                    step + 1,
-                    sums[0] / r,
-                    sums[1] / r,
-                    sums[2] / r,
-                    sums[3] / r
-                ));
-            }
-        }
-        let r = rows_seen.max(1) as f64;
-        let train = TermMeans {
-            elbo: sums[0] / r,
-            state_ll: sums[1] / r,
-            reward_ll: sums[2] / r,
-            kl: sums[3] / r,
-        };
-        let train_seconds = t0.elapsed().as_secs_f64();
-
+    // Validates an epoch trained, keeps it if it is the best so far;
+    // whether it ends the fit (early stopping).
+    let mut judge = |t: Trained| -> Result<bool> {
         let t1 = Instant::now();
-        let snapshot = net.valid();
         let val = if val_rows.is_empty() {
             None
         } else {
-            Some(evaluate(&snapshot, data, &val_rows, &stats, config)?)
+            Some(evaluate(&t.snapshot, data, &val_rows, &stats, config)?)
         };
         let val_seconds = t1.elapsed().as_secs_f64();
         let mut msg = format!(
-            "epoch {epoch}/{}: elbo {:.3} recon {:.3} reward {:.3} kl {:.3}",
-            config.epochs, train.elbo, train.state_ll, train.reward_ll, train.kl
+            "epoch {}/{}: elbo {:.3} recon {:.3} reward {:.3} kl {:.3}",
+            t.epoch, config.epochs, t.train.elbo, t.train.state_ll, t.train.reward_ll, t.train.kl
         );
         if let (Some(v), Some(b)) = (&val, &baselines) {
             msg += &format!(
@@ -391,31 +459,56 @@ fn fit_on_this_thread(
         task.set_message(msg);
         task.inc(1);
         epochs.push(EpochMetrics {
-            epoch,
-            steps,
-            train,
+            epoch: t.epoch,
+            steps: t.steps,
+            train: t.train,
             val,
-            train_seconds,
+            train_seconds: t.train_seconds,
             val_seconds,
         });
-
         match &val {
-            None => best = Some((f64::NAN, epoch, snapshot)),
+            None => best = Some((f64::NAN, t.epoch, t.snapshot)),
             Some(v) => {
-                let better = best.as_ref().is_none_or(|(b, _, _)| v.terms.elbo > *b);
-                if better {
-                    best = Some((v.terms.elbo, epoch, snapshot));
+                if best.as_ref().is_none_or(|(b, _, _)| v.terms.elbo > *b) {
+                    best = Some((v.terms.elbo, t.epoch, t.snapshot));
                     since_best = 0;
                 } else {
                     since_best += 1;
                     if config.early_stopping_patience > 0
                         && since_best >= config.early_stopping_patience
                     {
-                        stopped_early = epoch < config.epochs;
-                        break;
+                        stopped_early = t.epoch < config.epochs;
+                        return Ok(true);
                     }
                 }
             }
+        }
+        Ok(false)
+    };
+    // Round e validates epoch e − 1 and trains epoch e; one more round
+    // validates the last.
+    let stop = AtomicBool::new(false);
+    let mut trained = None;
+    for epoch in 1..=config.epochs + 1 {
+        let (stops, next) = super::both(
+            helper,
+            || -> Result<bool> {
+                let stops = trained.take().map(&mut judge).transpose()? == Some(true);
+                stop.store(stops, Ordering::Relaxed);
+                Ok(stops)
+            },
+            || match epoch <= config.epochs {
+                true => training.epoch(epoch, &stop, &*task),
+                false => Ok(None),
+            },
+        );
+        // A stop comes before anything the dropped epoch met.
+        if stops? {
+            break;
+        }
+        match next? {
+            Some(t) => trained = Some(t),
+            None => break,
         }
     }
     task.finish();

@@ -532,6 +532,70 @@ fn early_stopping_keeps_the_best_epoch() {
     assert_eq!(v.terms.elbo, best);
 }
 
+/// A fit on two threads (each epoch's validation beside the next epoch's
+/// training) gives the bits of one: the model's files, every epoch's
+/// metrics but the seconds, the best epoch, whether it stopped early; with
+/// early stopping too, where the epoch trained past the stop is dropped.
+#[test]
+fn a_fit_on_two_threads_gives_the_bits_of_one() {
+    let (data, meta) = linear_gaussian(10, 20, 8);
+    let stopping = ModelConfig {
+        epochs: 30,
+        early_stopping_patience: 1,
+        lr: 3e-2,
+        hidden: vec![16],
+        ..small(LatentKind::Gaussian)
+    };
+    let plain = |kind| ModelConfig {
+        epochs: 3,
+        ..small(kind)
+    };
+    for config in [
+        stopping,
+        plain(LatentKind::Gaussian),
+        plain(LatentKind::Categorical),
+    ] {
+        let on = |threads| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| fit(&data, &meta, &config, &NoProgress).unwrap())
+        };
+        let (one, two) = (on(1), on(2));
+        let files = |o: &FitOutput| {
+            let tmp = tempfile::tempdir().unwrap();
+            o.model.save(tmp.path()).unwrap();
+            let mut files: Vec<_> = std::fs::read_dir(tmp.path())
+                .unwrap()
+                .map(|e| {
+                    let e = e.unwrap();
+                    (e.file_name(), std::fs::read(e.path()).unwrap())
+                })
+                .collect();
+            files.sort();
+            files
+        };
+        assert_eq!(files(&one), files(&two), "{:?}", config.kind);
+        let metrics = |o: &FitOutput| {
+            o.epochs
+                .iter()
+                .map(|e| fit::EpochMetrics {
+                    train_seconds: 0.0,
+                    val_seconds: 0.0,
+                    ..e.clone()
+                })
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(metrics(&one), metrics(&two));
+        assert_eq!(
+            (one.best_epoch, one.stopped_early),
+            (two.best_epoch, two.stopped_early)
+        );
+        assert_eq!(one.stopped_early, config.early_stopping_patience > 0);
+    }
+}
+
 #[test]
 fn noise_is_standard() {
     let c = ModelConfig::default();
