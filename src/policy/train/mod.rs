@@ -823,8 +823,8 @@ impl Trainer<'_> {
     /// SAC update `s` on a batch of `real_rows` dataset rows (the rest
     /// from the model buffer), its losses added to `window` with the
     /// step's ELBO (NaN without a latent step). With `may_trail` (nothing
-    /// else changes the actor, `input` or the policy noise between
-    /// updates) the actor's step may trail into the next update
+    /// else reads the actor between updates: no rollouts, and no latent
+    /// step) the actor's step may trail into the next update
     /// ([`Sac::update_trailing`]); it is caught up at every step that
     /// reports, so each row and evaluation sees what the updates in order
     /// give.
@@ -862,7 +862,7 @@ impl Trainer<'_> {
             },
         };
         let caught_up = match self.reports_at(s) {
-            true => learner.flush(&mut self.actor, &self.frame, input, &mut self.noise_rng)?,
+            true => learner.flush(&mut self.actor, &self.frame)?,
             false => None,
         };
         for [critic, actor, alpha, q, b_data, b_pi, share] in

@@ -226,12 +226,12 @@ struct ActorSide<'a> {
 }
 
 /// An update's actor step left to run beside the next update's critic
-/// step, or at [`Sac::flush`]: the update's states (raw and normalised),
-/// logged actions, critics after its critic step and numbers, and the
-/// losses it already has (critic loss, mean Q₁, mean b at the data).
+/// step, or at [`Sac::flush`]: the policy's draw at s and what the
+/// actor's loss reads, the update's logged actions, its critics after
+/// their step, its numbers, and the losses it already has (critic loss,
+/// mean Q₁, mean b at the data).
 struct Trailing {
-    obs: Tensor<2>,
-    obs_n: Tensor<2>,
+    draw: (Draw, Reads),
     logged: Tensor<2>,
     critics: Critics,
     hp: Hyper,
@@ -240,21 +240,11 @@ struct Trailing {
 
 impl Trailing {
     /// The step, as its own update would have taken it; that update's losses.
-    fn run(
-        self,
-        side: ActorSide<'_>,
-        actor: &mut ActorNet,
-        frame: &Frame,
-        input: &impl CriticInput,
-        noise: &mut ChaCha8Rng,
-    ) -> Result<Losses> {
-        let draw = draw_at(
-            actor, self.obs, self.obs_n, frame, input, noise, false, None,
-        );
+    fn run(self, side: ActorSide<'_>, actor: &mut ActorNet, frame: &Frame) -> Result<Losses> {
         let [actor_l, alpha, b_pi, share] = actor_step(
             side,
             actor,
-            draw,
+            self.draw,
             None,
             &self.critics,
             self.logged,
@@ -499,12 +489,14 @@ impl Sac {
     /// [`Sac::update`], whose actor step may trail: with a second thread,
     /// the expectile critic and a batch whose encodings it carries (so that
     /// the critics' step reads no policy action and draws no noise), the
-    /// actor's step (and α's) waits, to run beside the next such update's
-    /// critic step, or here before the next update that is not such, or at
-    /// [`Sac::flush`]. Its draws from `noise` and every number stay those
-    /// of [`Sac::update`]'s order; only the time they are taken moves. The
-    /// caller must not change `actor`, `frame`, `input` or `noise` between
-    /// the calls, and must flush before it reads the actor.
+    /// policy's draw at s is taken beside the critics' step, and the rest
+    /// of the actor's step (its loss, gradient and Adam step, then α's)
+    /// waits, to run beside the next such update's critic step, or here
+    /// before the next update that is not such, or at [`Sac::flush`]. Every
+    /// draw from `noise` and every number stay those of [`Sac::update`]'s
+    /// order; only the time they are taken moves. The caller must not change
+    /// `actor` or `frame` between the calls, and must flush before it reads
+    /// the actor.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn update_trailing(
         &mut self,
@@ -520,17 +512,11 @@ impl Sac {
     }
 
     /// Runs the trailing actor step, if any, here: its update's losses.
-    pub(crate) fn flush(
-        &mut self,
-        actor: &mut ActorNet,
-        frame: &Frame,
-        input: &impl CriticInput,
-        noise: &mut ChaCha8Rng,
-    ) -> Result<Option<Losses>> {
+    pub(crate) fn flush(&mut self, actor: &mut ActorNet, frame: &Frame) -> Result<Option<Losses>> {
         let Some(t) = self.trailing.take() else {
             return Ok(None);
         };
-        self.last = t.run(self.actor_side(), actor, frame, input, noise)?;
+        self.last = t.run(self.actor_side(), actor, frame)?;
         Ok(Some(self.last))
     }
 
@@ -554,7 +540,7 @@ impl Sac {
             && !weighted;
         let before = match trails {
             true => None,
-            false => self.flush(actor, frame, input, noise)?,
+            false => self.flush(actor, frame)?,
         };
         if trails {
             return self.step_beside_trailing(actor, frame, b, input, hp, noise);
@@ -689,11 +675,11 @@ impl Sac {
         })
     }
 
-    /// An update whose actor step trails ([`Sac::update_trailing`]): the
-    /// critics' step and V's, beside the last update's trailing actor step
-    /// if there is one (V's on the helper thread otherwise); this update's
-    /// actor step then trails, or, if it skips the actor, its losses are
-    /// complete.
+    /// An update whose actor step trails ([`Sac::update_trailing`]): on
+    /// this thread the critics' step (and V's, when the last update's actor
+    /// step trails), on the helper that trailing step, if any (else V's
+    /// step), then the policy's draw at s; this update's actor step then
+    /// trails, or, if it skips the actor, its losses are complete.
     fn step_beside_trailing(
         &mut self,
         actor: &mut ActorNet,
@@ -732,7 +718,7 @@ impl Sac {
             log_alpha: &mut self.log_alpha,
             alpha_opt: &mut self.alpha_opt,
         };
-        let (critic, before) = crate::model::both(
+        let (critic, (before, draw)) = crate::model::both(
             self.helper.as_ref(),
             || {
                 let c = critic_step(&mut self.critics, &mut self.critic_opt, x, r_hat, y, hp);
@@ -740,8 +726,12 @@ impl Sac {
                 c
             },
             || {
+                let before = trailing.map(|t| t.run(side, actor, frame));
                 value_step(value_there);
-                trailing.map(|t| t.run(side, actor, frame, input, noise))
+                let draw = hp
+                    .update_actor
+                    .then(|| draw_at(actor, b.obs, obs_n, frame, input, noise, false, None));
+                (before, draw)
             },
         );
         let before = before.transpose()?;
@@ -751,10 +741,9 @@ impl Sac {
             self.last = l;
         }
         let b_data = scalar(b_data.mean())?;
-        let this = if hp.update_actor {
+        let this = if let Some(draw) = draw {
             self.trailing = Some(Trailing {
-                obs: b.obs,
-                obs_n,
+                draw,
                 logged: b.act,
                 critics: self.critics.frozen(),
                 hp: *hp,

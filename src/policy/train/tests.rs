@@ -772,7 +772,7 @@ fn an_actor_step_that_trails_gives_the_bits_of_updates_in_order() {
         trailed += usize::from(done.this.is_none());
         got.extend(done.before.into_iter().chain(done.this));
     }
-    got.extend(sac.flush(&mut actor, &frame, &input, &mut noise).unwrap());
+    got.extend(sac.flush(&mut actor, &frame).unwrap());
     assert!(trailed >= 3, "{trailed} actor steps trailed");
     assert_eq!(losses_bits(got), losses_bits(in_order));
     assert_eq!(state(&sac, &actor, &mut noise), want);
