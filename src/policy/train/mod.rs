@@ -273,11 +273,6 @@ impl Frame {
         }
     }
 
-    /// The actions' dimension.
-    pub(crate) fn act_dim(&self) -> usize {
-        self.half.dims()[1]
-    }
-
     pub(crate) fn norm(&self, obs: Tensor<2>) -> Tensor<2> {
         (obs - self.obs_mean.clone()) / self.obs_std.clone()
     }
@@ -689,12 +684,6 @@ impl Trainer<'_> {
                 || (self.config.eval_every > 0 && s.is_multiple_of(self.config.eval_every)))
     }
 
-    /// Whether step `s` writes a curve row (every `log_every`, and the
-    /// last) or evaluates.
-    fn reports_at(&self, s: u64) -> bool {
-        s.is_multiple_of(self.config.log_every) || s == self.config.steps || self.evaluates_at(s)
-    }
-
     /// Bookkeeping after step `s`: curve rows, evaluation, best snapshot,
     /// progress message.
     #[allow(clippy::too_many_arguments)]
@@ -709,10 +698,11 @@ impl Trainer<'_> {
         started: Instant,
     ) -> Result<()> {
         task.inc(1);
-        if !self.reports_at(s) {
+        let log = s.is_multiple_of(self.config.log_every) || s == self.config.steps;
+        let eval_now = self.evaluates_at(s);
+        if !(log || eval_now) {
             return Ok(());
         }
-        let eval_now = self.evaluates_at(s);
         // The actor's weights, exported once for the evaluation and, if it
         // is the best so far, the snapshot.
         let tensors = if eval_now {
@@ -820,26 +810,15 @@ impl Trainer<'_> {
         self.finish(curve, best, started)
     }
 
-    /// SAC update `s` on a batch of `real_rows` dataset rows (the rest
-    /// from the model buffer), its losses added to `window` with the
-    /// step's ELBO (NaN without a latent step). With `may_trail` (nothing
-    /// else reads the actor between updates: no rollouts, and no latent
-    /// step) the actor's step may trail into the next update
-    /// ([`Sac::update_trailing`]); it is caught up at every step that
-    /// reports, so each row and evaluation sees what the updates in order
-    /// give.
-    #[allow(clippy::too_many_arguments)]
+    /// One SAC update on a batch of `real_rows` dataset rows (the rest from
+    /// the model buffer).
     fn sac_update(
         &mut self,
         learner: &mut Sac,
         input: &impl sac::CriticInput,
         hp: &sac::Hyper,
         real_rows: usize,
-        may_trail: bool,
-        s: u64,
-        latent_elbo: f64,
-        window: &mut Window,
-    ) -> Result<()> {
+    ) -> Result<sac::Losses> {
         let b = batch(
             &self.real,
             self.model_buffer.as_ref(),
@@ -848,29 +827,15 @@ impl Trainer<'_> {
             &mut self.batch_rng,
             &self.device,
         );
-        let (actor, frame, noise, device) = (
+        learner.update(
             &mut self.actor,
             &self.frame,
+            b,
+            input,
+            hp,
             &mut self.noise_rng,
             &self.device,
-        );
-        let done = match may_trail {
-            true => learner.update_trailing(actor, frame, b, input, hp, noise, device)?,
-            false => sac::Done {
-                before: None,
-                this: Some(learner.update(actor, frame, b, input, hp, noise, device)?),
-            },
-        };
-        let caught_up = match self.reports_at(s) {
-            true => learner.flush(&mut self.actor, &self.frame)?,
-            false => None,
-        };
-        for [critic, actor, alpha, q, b_data, b_pi, share] in
-            done.before.into_iter().chain(done.this).chain(caught_up)
-        {
-            window.add([critic, actor, alpha, q, b_data, b_pi, latent_elbo, share]);
-        }
-        Ok(())
+        )
     }
 
     /// The learner of `critics`, with the expectile critic when the config
@@ -913,17 +878,9 @@ impl Trainer<'_> {
             if interrupted() {
                 return Err(Error::Interrupted);
             }
-            let hp = hp.at(s, c);
-            self.sac_update(
-                &mut learner,
-                &input,
-                &hp,
-                c.batch_size,
-                true,
-                s,
-                f64::NAN,
-                &mut window,
-            )?;
+            let [critic, actor, alpha, q, b_data, b_pi, share] =
+                self.sac_update(&mut learner, &input, &hp.at(s, c), c.batch_size)?;
+            window.add([critic, actor, alpha, q, b_data, b_pi, f64::NAN, share]);
             self.after_step(s, &mut window, true, &mut curve, &mut best, task, started)?;
         }
         self.finish(curve, best, started)
@@ -1027,18 +984,9 @@ impl Trainer<'_> {
                     None => self.rollout(&f, model, &mut rollout_rng)?,
                 }
             }
-            let may_trail = latent.is_none() && !rollouts;
-            let hp = hp.at(s, c);
-            self.sac_update(
-                &mut learner,
-                &f,
-                &hp,
-                real_rows,
-                may_trail,
-                s,
-                latent_elbo,
-                &mut window,
-            )?;
+            let [critic, actor, alpha, q, b_data, b_pi, share] =
+                self.sac_update(&mut learner, &f, &hp.at(s, c), real_rows)?;
+            window.add([critic, actor, alpha, q, b_data, b_pi, latent_elbo, share]);
             self.after_step(s, &mut window, true, &mut curve, &mut best, task, started)?;
         }
         self.finish(curve, best, started)

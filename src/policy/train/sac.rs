@@ -10,7 +10,7 @@ use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 
-use super::nets::{ActorNet, Critics, Draw, LogAlpha, ValueNet};
+use super::nets::{ActorNet, Critics, LogAlpha, ValueNet};
 use super::{Batch, Frame, Result, normals, scalar};
 use crate::model::elbo::matrix;
 use crate::optim::FusedAdam;
@@ -205,7 +205,8 @@ impl Value {
     }
 }
 
-/// What the actor's loss reads besides the policy's draw at s.
+/// What the actor's loss reads besides the policy's draw at s, computed
+/// beside the critics' step.
 // One a step, moved once: its size does not matter.
 #[allow(clippy::large_enum_variant)]
 enum Reads {
@@ -214,191 +215,6 @@ enum Reads {
     /// IQL's advantage terms min Q̄(s,a) and V(s), when the weighted actor
     /// under the expectile critic reads no policy action.
     Value(Tensor<2>, Tensor<2>),
-}
-
-/// The actor's side of the learner (its optimiser, log α and α's
-/// optimiser), borrowed apart from the critics' so that an actor step may
-/// run beside a critic step.
-struct ActorSide<'a> {
-    opt: &'a mut ModuleOptimizer,
-    log_alpha: &'a mut LogAlpha,
-    alpha_opt: &'a mut ModuleOptimizer,
-}
-
-/// An update's actor step left to run beside the next update's critic
-/// step, or at [`Sac::flush`]: the policy's draw at s and what the
-/// actor's loss reads, the update's logged actions, its critics after
-/// their step, its numbers, and the losses it already has (critic loss,
-/// mean Q₁, mean b at the data).
-struct Trailing {
-    draw: (Draw, Reads),
-    logged: Tensor<2>,
-    critics: Critics,
-    hp: Hyper,
-    critic: [f64; 3],
-}
-
-impl Trailing {
-    /// The step, as its own update would have taken it; that update's losses.
-    fn run(self, side: ActorSide<'_>, actor: &mut ActorNet, frame: &Frame) -> Result<Losses> {
-        let [actor_l, alpha, b_pi, share] = actor_step(
-            side,
-            actor,
-            self.draw,
-            None,
-            &self.critics,
-            self.logged,
-            frame,
-            &self.hp,
-        )?;
-        let [critic_l, q_mean, b_data] = self.critic;
-        Ok([critic_l, actor_l, alpha, q_mean, b_data, b_pi, share])
-    }
-}
-
-/// What one [`Sac::update_trailing`] completes, in step order: the last
-/// update's losses when its actor step trailed into this one, and this
-/// update's unless its own actor step trails.
-pub(crate) struct Done {
-    pub before: Option<Losses>,
-    pub this: Option<Losses>,
-}
-
-/// The critics' step towards targets `y` on input `x`, `r_hat`: their
-/// mean Q₁ and loss (the mean of the two critics').
-fn critic_step(
-    critics: &mut Critics,
-    opt: &mut ModuleOptimizer,
-    x: Tensor<2>,
-    r_hat: Tensor<2>,
-    y: Tensor<2>,
-    hp: &Hyper,
-) -> Result<(f64, f64)> {
-    let (q1, q2) = critics.forward(x, r_hat);
-    let q_mean = scalar(q1.clone().detach().mean())?;
-    let critic_loss = (q1 - y.clone()).square().mean() + (q2 - y).square().mean();
-    let grads = GradientsParams::from_grads(critic_loss.backward(), &*critics);
-    let critic_l = scalar(critic_loss.detach())? / 2.0;
-    *critics = opt.step(hp.critic_lr, critics.clone(), grads);
-    Ok((q_mean, critic_l))
-}
-
-/// π's draw at s (`obs` raw, `obs_n` normalised; its normals from
-/// `noise`) and what the actor's loss reads besides: `value_terms`, the
-/// weighted actor's advantage terms under the expectile critic, if given;
-/// else the draw's actions encoded (the input's draws from `noise` after
-/// the normals), detached for the weighted actor, which takes no gradient
-/// through Q.
-#[allow(clippy::too_many_arguments)]
-fn draw_at(
-    actor: &ActorNet,
-    obs: Tensor<2>,
-    obs_n: Tensor<2>,
-    frame: &Frame,
-    input: &impl CriticInput,
-    noise: &mut ChaCha8Rng,
-    weighted: bool,
-    value_terms: Option<(Tensor<2>, Tensor<2>)>,
-) -> (Draw, Reads) {
-    let [rows, _] = obs.dims();
-    let ad = frame.act_dim();
-    let e = matrix(normals(noise, rows * ad), rows, ad, &obs.device());
-    let draw = actor.sample(obs_n, e);
-    let reads = match value_terms {
-        Some((q_bar, v)) => Reads::Value(q_bar, v),
-        None => {
-            let a = draw.action.clone();
-            let a = if weighted { a.detach() } else { a };
-            let (x_pi, r_pi) = input.encode(obs, frame.raw(a), noise);
-            let b_pi = input.penalty(x_pi.clone());
-            Reads::Encoded(x_pi, r_pi, b_pi)
-        }
-    };
-    (draw, reads)
-}
-
-/// The actor's step on its draw at s and what its loss reads (`data_input`:
-/// the batch's encoded actions, for the weighted actor's Q baseline), the
-/// critics' Q from `frozen`, then α's step: the actor's loss, α after, mean
-/// b at π(s) (NaN when unread) and the weighted actor's effective share
-/// (NaN without).
-#[allow(clippy::too_many_arguments)]
-fn actor_step(
-    side: ActorSide<'_>,
-    actor: &mut ActorNet,
-    (draw, reads): (Draw, Reads),
-    data_input: Option<(Tensor<2>, Tensor<2>)>,
-    frozen: &Critics,
-    logged: Tensor<2>,
-    frame: &Frame,
-    hp: &Hyper,
-) -> Result<[f64; 4]> {
-    let alpha = side.log_alpha.value.val().exp().detach().reshape([1, 1]);
-    let q = |x: Tensor<2>, r: Tensor<2>| {
-        if hp.actor_q1 {
-            frozen.first(x, r)
-        } else {
-            frozen.min(x, r)
-        }
-    };
-    // The weighted behaviour term of an advantage (no gradient through Q).
-    let weighted_loss = |q_data: Tensor<2>, baseline: Tensor<2>| -> Result<_> {
-        let adv = (q_data - baseline).detach();
-        let w = advantage_weights(adv, hp.awr_temperature, hp.awr_max_weight)?;
-        let share = effective_share(w.clone())?;
-        let bc = (draw.action.clone() - frame.unit(logged.clone()))
-            .square()
-            .mean_dim(1);
-        let loss = (alpha.clone() * draw.log_prob.clone()).mean() + (w * bc).mean();
-        Ok((loss, share))
-    };
-    let (actor_loss, b_pi, share) = match (reads, data_input) {
-        // IQL's advantage min Q̄(s,a) − V(s).
-        (Reads::Value(q_data, baseline), _) => {
-            let (loss, share) = weighted_loss(q_data, baseline)?;
-            (loss, None, share)
-        }
-        // The advantage Q(s,a) − Q(s,π(s)).
-        (Reads::Encoded(x_pi, r_pi, b_pi), Some((x, r_hat))) => {
-            let (loss, share) = weighted_loss(q(x, r_hat), q(x_pi, r_pi))?;
-            (loss, Some(b_pi), share)
-        }
-        (Reads::Encoded(x_pi, r_pi, b_pi), None) => {
-            let q_pi = q(x_pi, r_pi);
-            let mut actor_loss = alpha.clone() * draw.log_prob.clone() - q_pi.clone();
-            if hp.actor_b != 0.0 {
-                actor_loss = actor_loss + b_pi.clone() * hp.actor_b;
-            }
-            let mut actor_loss = actor_loss.mean();
-            if hp.bc_weight > 0.0 {
-                let scale = 1.0 / scalar(q_pi.detach().abs().mean())?.max(1e-6);
-                let bc = (draw.action.clone() - frame.unit(logged)).square().mean();
-                actor_loss = actor_loss * scale + bc * hp.bc_weight;
-            }
-            (actor_loss, Some(b_pi), f64::NAN)
-        }
-    };
-    let grads = GradientsParams::from_grads(actor_loss.backward(), &*actor);
-    let actor_l = scalar(actor_loss.detach())?;
-    *actor = side.opt.step(hp.actor_lr, actor.clone(), grads);
-
-    let logp = draw.log_prob.detach();
-    let alpha_loss = (side.log_alpha.value.val().reshape([1, 1]) * (logp + hp.target_entropy))
-        .mean()
-        .neg();
-    let grads = GradientsParams::from_grads(alpha_loss.backward(), &*side.log_alpha);
-    *side.log_alpha = side
-        .alpha_opt
-        .step(hp.alpha_lr, side.log_alpha.clone(), grads);
-    Ok([
-        actor_l,
-        scalar(side.log_alpha.value.val().exp().detach())?,
-        match b_pi {
-            Some(b_pi) => scalar(b_pi.detach().mean())?,
-            None => f64::NAN,
-        },
-        share,
-    ])
 }
 
 /// The learner's state besides the actor: critics, their targets, log α and
@@ -417,8 +233,6 @@ pub struct Sac {
     /// The last update's [`Losses`]; an update that skips the actor reports
     /// the actor's numbers from the last one that did not.
     last: Losses,
-    /// The last update's actor step, when it trails ([`Sac::update_trailing`]).
-    trailing: Option<Trailing>,
 }
 
 impl Sac {
@@ -433,7 +247,6 @@ impl Sac {
             value: None,
             helper: None,
             last: [f64::NAN; 7],
-            trailing: None,
         }
     }
 
@@ -457,17 +270,9 @@ impl Sac {
         }
     }
 
-    fn actor_side(&mut self) -> ActorSide<'_> {
-        ActorSide {
-            opt: &mut self.actor_opt,
-            log_alpha: &mut self.log_alpha,
-            alpha_opt: &mut self.alpha_opt,
-        }
-    }
-
-    /// One update of the critics, the actor and α on `b`, then the targets;
-    /// its losses. The policy noise and the input's draws come from `noise`,
-    /// in a fixed order, so the same generator state gives the same update.
+    /// One update of the critics, the actor and α on `b`, then the targets.
+    /// The policy noise and the input's draws come from `noise`, in a fixed
+    /// order, so the same generator state gives the same update.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn update(
         &mut self,
@@ -479,80 +284,14 @@ impl Sac {
         noise: &mut ChaCha8Rng,
         device: &Device,
     ) -> Result<Losses> {
-        let done = self.step(actor, frame, b, input, hp, noise, device, false)?;
-        debug_assert!(done.before.is_none(), "update after update_trailing");
-        Ok(done
-            .this
-            .expect("an update whose actor step may not trail completes"))
-    }
-
-    /// [`Sac::update`], whose actor step may trail: with a second thread,
-    /// the expectile critic and a batch whose encodings it carries (so that
-    /// the critics' step reads no policy action and draws no noise), the
-    /// policy's draw at s is taken beside the critics' step, and the rest
-    /// of the actor's step (its loss, gradient and Adam step, then α's)
-    /// waits, to run beside the next such update's critic step, or here
-    /// before the next update that is not such, or at [`Sac::flush`]. Every
-    /// draw from `noise` and every number stay those of [`Sac::update`]'s
-    /// order; only the time they are taken moves. The caller must not change
-    /// `actor` or `frame` between the calls, and must flush before it reads
-    /// the actor.
-    #[allow(clippy::too_many_arguments)]
-    pub(crate) fn update_trailing(
-        &mut self,
-        actor: &mut ActorNet,
-        frame: &Frame,
-        b: Batch,
-        input: &impl CriticInput,
-        hp: &Hyper,
-        noise: &mut ChaCha8Rng,
-        device: &Device,
-    ) -> Result<Done> {
-        self.step(actor, frame, b, input, hp, noise, device, true)
-    }
-
-    /// Runs the trailing actor step, if any, here: its update's losses.
-    pub(crate) fn flush(&mut self, actor: &mut ActorNet, frame: &Frame) -> Result<Option<Losses>> {
-        let Some(t) = self.trailing.take() else {
-            return Ok(None);
-        };
-        self.last = t.run(self.actor_side(), actor, frame)?;
-        Ok(Some(self.last))
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn step(
-        &mut self,
-        actor: &mut ActorNet,
-        frame: &Frame,
-        b: Batch,
-        input: &impl CriticInput,
-        hp: &Hyper,
-        noise: &mut ChaCha8Rng,
-        device: &Device,
-        may_trail: bool,
-    ) -> Result<Done> {
-        let weighted = hp.awr_temperature > 0.0;
-        let trails = may_trail
-            && self.helper.is_some()
-            && self.value.is_some()
-            && b.encoded.is_some()
-            && !weighted;
-        let before = match trails {
-            true => None,
-            false => self.flush(actor, frame)?,
-        };
-        if trails {
-            return self.step_beside_trailing(actor, frame, b, input, hp, noise);
-        }
         let rows = b.obs.dims()[0];
         let ad = b.act.dims()[1];
+        let alpha = self.log_alpha.value.val().exp().detach().reshape([1, 1]);
 
         // Targets (no gradient): V(s′), or the target critics at π's a′.
         let (mut v, x_n) = match &self.value {
             Some(value) => (value.net.forward(frame.norm(b.next_obs)).detach(), None),
             None => {
-                let alpha = self.log_alpha.value.val().exp().detach().reshape([1, 1]);
                 let e = matrix(normals(noise, rows * ad), rows, ad, device);
                 let next = actor.sample(frame.norm(b.next_obs.clone()), e);
                 let (mut next_a, next_logp) = (next.action.detach(), next.log_prob.detach());
@@ -562,7 +301,7 @@ impl Sac {
                 }
                 let (x_n, r_n) = input.encode(b.next_obs, frame.raw(next_a), noise);
                 let (x_n, r_n) = (x_n.detach(), r_n.detach());
-                let v = self.target.min(x_n.clone(), r_n) - alpha * next_logp;
+                let v = self.target.min(x_n.clone(), r_n) - alpha.clone() * next_logp;
                 (v, Some(x_n))
             }
         };
@@ -594,13 +333,24 @@ impl Sac {
         // new advantage, and an update without the actor has no second
         // round: V's step then joins the first.
         let obs_n = frame.norm(b.obs.clone());
+        let weighted = hp.awr_temperature > 0.0;
         let data_input = weighted.then(|| (x.clone(), r_hat.clone()));
         let mut value_input = self.value.is_some().then(|| (x.clone(), r_hat.clone()));
         let value_first = weighted || !hp.update_actor;
         let actor_ref = &*actor;
         let (critic_step, policy) = crate::model::both(
             self.helper.as_ref(),
-            || critic_step(&mut self.critics, &mut self.critic_opt, x, r_hat, y, hp),
+            || -> Result<(f64, f64)> {
+                let (q1, q2) = self.critics.forward(x, r_hat);
+                let q_mean = scalar(q1.clone().detach().mean())?;
+                let critic_loss = (q1 - y.clone()).square().mean() + (q2 - y).square().mean();
+                let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
+                let critic_l = scalar(critic_loss.detach())? / 2.0;
+                self.critics = self
+                    .critic_opt
+                    .step(hp.critic_lr, self.critics.clone(), grads);
+                Ok((q_mean, critic_l))
+            },
             || {
                 let q_bar = match (self.value.as_mut(), value_first) {
                     (Some(value), true) => value_input
@@ -609,47 +359,104 @@ impl Sac {
                     _ => None,
                 };
                 hp.update_actor.then(|| {
-                    let value_terms = match (self.value.as_ref(), q_bar) {
+                    let e = matrix(normals(noise, rows * ad), rows, ad, device);
+                    let draw = actor_ref.sample(obs_n.clone(), e);
+                    let reads = match (self.value.as_ref(), q_bar) {
                         (Some(value), Some(q_bar)) if weighted => {
-                            Some((q_bar, value.net.forward(obs_n.clone())))
+                            Reads::Value(q_bar, value.net.forward(obs_n.clone()))
                         }
-                        _ => None,
+                        _ => {
+                            // Detached for the weighted actor, which takes
+                            // no gradient through Q.
+                            let a = draw.action.clone();
+                            let a = if weighted { a.detach() } else { a };
+                            let (x_pi, r_pi) = input.encode(b.obs, frame.raw(a), noise);
+                            let b_pi = input.penalty(x_pi.clone());
+                            Reads::Encoded(x_pi, r_pi, b_pi)
+                        }
                     };
-                    draw_at(
-                        actor_ref,
-                        b.obs,
-                        obs_n.clone(),
-                        frame,
-                        input,
-                        noise,
-                        weighted,
-                        value_terms,
-                    )
+                    (draw, reads)
                 })
             },
         );
         let (q_mean, critic_l) = critic_step?;
 
         // Actor and temperature, unless this update skips them.
-        let frozen = self.critics.frozen();
-        let side = ActorSide {
-            opt: &mut self.actor_opt,
-            log_alpha: &mut self.log_alpha,
-            alpha_opt: &mut self.alpha_opt,
-        };
-        let last = self.last;
         let (actor_step, ()) = crate::model::both(
             self.helper.as_ref().filter(|_| value_input.is_some()),
             || -> Result<[f64; 4]> {
-                match policy {
-                    Some(draw) => {
-                        actor_step(side, actor, draw, data_input, &frozen, logged, frame, hp)
+                let Some((draw, reads)) = policy else {
+                    let [_, actor_l, alpha_v, _, _, b_pi, share] = self.last;
+                    return Ok([actor_l, alpha_v, b_pi, share]);
+                };
+                let frozen = self.critics.frozen();
+                let q = |x: Tensor<2>, r: Tensor<2>| {
+                    if hp.actor_q1 {
+                        frozen.first(x, r)
+                    } else {
+                        frozen.min(x, r)
                     }
-                    None => {
-                        let [_, actor_l, alpha_v, _, _, b_pi, share] = last;
-                        Ok([actor_l, alpha_v, b_pi, share])
+                };
+                // The weighted behaviour term of an advantage (no gradient
+                // through Q).
+                let weighted_loss = |q_data: Tensor<2>, baseline: Tensor<2>| -> Result<_> {
+                    let adv = (q_data - baseline).detach();
+                    let w = advantage_weights(adv, hp.awr_temperature, hp.awr_max_weight)?;
+                    let share = effective_share(w.clone())?;
+                    let bc = (draw.action.clone() - frame.unit(logged.clone()))
+                        .square()
+                        .mean_dim(1);
+                    let loss = (alpha.clone() * draw.log_prob.clone()).mean() + (w * bc).mean();
+                    Ok((loss, share))
+                };
+                let (actor_loss, b_pi, share) = match (reads, data_input) {
+                    // IQL's advantage min Q̄(s,a) − V(s).
+                    (Reads::Value(q_data, baseline), _) => {
+                        let (loss, share) = weighted_loss(q_data, baseline)?;
+                        (loss, None, share)
                     }
-                }
+                    // The advantage Q(s,a) − Q(s,π(s)).
+                    (Reads::Encoded(x_pi, r_pi, b_pi), Some((x, r_hat))) => {
+                        let (loss, share) = weighted_loss(q(x, r_hat), q(x_pi, r_pi))?;
+                        (loss, Some(b_pi), share)
+                    }
+                    (Reads::Encoded(x_pi, r_pi, b_pi), None) => {
+                        let q_pi = q(x_pi, r_pi);
+                        let mut actor_loss = alpha.clone() * draw.log_prob.clone() - q_pi.clone();
+                        if hp.actor_b != 0.0 {
+                            actor_loss = actor_loss + b_pi.clone() * hp.actor_b;
+                        }
+                        let mut actor_loss = actor_loss.mean();
+                        if hp.bc_weight > 0.0 {
+                            let scale = 1.0 / scalar(q_pi.detach().abs().mean())?.max(1e-6);
+                            let bc = (draw.action.clone() - frame.unit(logged)).square().mean();
+                            actor_loss = actor_loss * scale + bc * hp.bc_weight;
+                        }
+                        (actor_loss, Some(b_pi), f64::NAN)
+                    }
+                };
+                let grads = GradientsParams::from_grads(actor_loss.backward(), &*actor);
+                let actor_l = scalar(actor_loss.detach())?;
+                *actor = self.actor_opt.step(hp.actor_lr, actor.clone(), grads);
+
+                let logp = draw.log_prob.detach();
+                let alpha_loss = (self.log_alpha.value.val().reshape([1, 1])
+                    * (logp + hp.target_entropy))
+                    .mean()
+                    .neg();
+                let grads = GradientsParams::from_grads(alpha_loss.backward(), &self.log_alpha);
+                self.log_alpha = self
+                    .alpha_opt
+                    .step(hp.alpha_lr, self.log_alpha.clone(), grads);
+                Ok([
+                    actor_l,
+                    scalar(self.log_alpha.value.val().exp().detach())?,
+                    match b_pi {
+                        Some(b_pi) => scalar(b_pi.detach().mean())?,
+                        None => f64::NAN,
+                    },
+                    share,
+                ])
             },
             || {
                 if let (Some(value), Some((x, r_hat))) = (self.value.as_mut(), value_input) {
@@ -669,92 +476,6 @@ impl Sac {
             b_pi,
             share,
         ];
-        Ok(Done {
-            before,
-            this: Some(self.last),
-        })
-    }
-
-    /// An update whose actor step trails ([`Sac::update_trailing`]): on
-    /// this thread the critics' step (and V's, when the last update's actor
-    /// step trails), on the helper that trailing step, if any (else V's
-    /// step), then the policy's draw at s; this update's actor step then
-    /// trails, or, if it skips the actor, its losses are complete.
-    fn step_beside_trailing(
-        &mut self,
-        actor: &mut ActorNet,
-        frame: &Frame,
-        b: Batch,
-        input: &impl CriticInput,
-        hp: &Hyper,
-        noise: &mut ChaCha8Rng,
-    ) -> Result<Done> {
-        let (Some(value), Some([x, r_hat, b_data])) = (self.value.as_mut(), b.encoded) else {
-            unreachable!("a trailing update has the expectile critic and encoded rows")
-        };
-        // V(s′) is the whole target: no policy action, no noise.
-        let v = value.net.forward(frame.norm(b.next_obs)).detach();
-        let mut reward = b.reward;
-        if hp.reward_b != 0.0 {
-            reward = reward + b_data.clone() * hp.reward_b;
-        }
-        let y = (reward + b.not_done * v * hp.gamma).detach();
-        let obs_n = frame.norm(b.obs.clone());
-        let value_input = (x.clone(), r_hat.clone(), obs_n.clone());
-        let trailing = self.trailing.take();
-        let (value_here, value_there) = match trailing.is_some() {
-            true => (Some(value), None),
-            false => (None, Some(value)),
-        };
-        let target = &self.target;
-        let value_step = |value: Option<&mut Value>| {
-            if let Some(value) = value {
-                let (x, r_hat, obs_n) = value_input.clone();
-                value.step(target, x, r_hat, obs_n, hp);
-            }
-        };
-        let side = ActorSide {
-            opt: &mut self.actor_opt,
-            log_alpha: &mut self.log_alpha,
-            alpha_opt: &mut self.alpha_opt,
-        };
-        let (critic, (before, draw)) = crate::model::both(
-            self.helper.as_ref(),
-            || {
-                let c = critic_step(&mut self.critics, &mut self.critic_opt, x, r_hat, y, hp);
-                value_step(value_here);
-                c
-            },
-            || {
-                let before = trailing.map(|t| t.run(side, actor, frame));
-                value_step(value_there);
-                let draw = hp
-                    .update_actor
-                    .then(|| draw_at(actor, b.obs, obs_n, frame, input, noise, false, None));
-                (before, draw)
-            },
-        );
-        let before = before.transpose()?;
-        let (q_mean, critic_l) = critic?;
-        self.target = self.target.clone().soft_update(&self.critics, hp.tau);
-        if let Some(l) = before {
-            self.last = l;
-        }
-        let b_data = scalar(b_data.mean())?;
-        let this = if let Some(draw) = draw {
-            self.trailing = Some(Trailing {
-                draw,
-                logged: b.act,
-                critics: self.critics.frozen(),
-                hp: *hp,
-                critic: [critic_l, q_mean, b_data],
-            });
-            None
-        } else {
-            let [_, actor_l, alpha_v, _, _, b_pi, share] = self.last;
-            self.last = [critic_l, actor_l, alpha_v, q_mean, b_data, b_pi, share];
-            Some(self.last)
-        };
-        Ok(Done { before, this })
+        Ok(self.last)
     }
 }

@@ -581,15 +581,13 @@ fn the_same_seed_gives_the_same_policy_bits() {
 /// actor and critic the update has: Monte Carlo features, so that the
 /// second thread draws noise; a policy delay, so that some updates skip
 /// the actor; and `+sa+v7` on closed-form features, whose dataset rows are
-/// encoded once, so that the actor's step trails ([`Sac::update_trailing`]),
-/// logged every third step, so that some rows catch a trailing step up.
+/// encoded once (the batches carry their encodings), as the benchmark's.
 #[test]
 fn two_threads_give_the_bits_of_one() {
     let monte_carlo = fitted(LatentKind::Gaussian, FeatureMode::MonteCarlo);
     let closed_form = fitted(LatentKind::Gaussian, FeatureMode::ClosedForm);
     let base = || TrainConfig {
         actor_every: 2,
-        log_every: 3,
         ..tiny_config(Algo::LvrepSac, Pessimism::PenalisedBootstrap, 7)
     };
     let v7 = || TrainConfig {
@@ -656,126 +654,6 @@ fn two_threads_give_the_bits_of_one() {
         };
         assert_eq!(logged(&one), logged(&two), "{what}");
     }
-}
-
-/// An actor step that trails into the next update ([`Sac::update_trailing`])
-/// gives the bits of the updates taken in order ([`Sac::update`], one
-/// thread): the actor's weights, α, the critics', V's, every update's
-/// losses and the noise left. The expectile critic and encoded batches
-/// (so that it trails), a policy delay (some updates skip the actor), and
-/// one batch without its encodings (the trailing step then runs before
-/// that update).
-#[test]
-fn an_actor_step_that_trails_gives_the_bits_of_updates_in_order() {
-    let d = cpu().autodiff();
-    let (od, ad, rows, steps) = (3, 2, 16, 9);
-    let frame = unit_frame(od, ad, &d);
-    let input = sac::StateAction(Some(frame.clone()));
-    let hp = sac::Hyper {
-        bc_weight: 0.4,
-        value_expectile: 0.7,
-        ..hyper(ad)
-    };
-    let batch_at = |s: u64| {
-        let obs = seeded(rows * od, 100 + s, 1.0);
-        let act: Vec<f32> = seeded(rows * ad, 200 + s, 0.5);
-        let mut b = still_batch(&obs, &act, rows, &d);
-        b.next_obs = matrix(seeded(rows * od, 300 + s, 1.0), rows, od, &d);
-        b.reward = matrix(seeded(rows, 400 + s, 1.0), rows, 1, &d);
-        if s != 6 {
-            let (x, r_hat) = sac::CriticInput::encode(
-                &input,
-                b.obs.clone(),
-                b.act.clone(),
-                &mut ChaCha8Rng::seed_from_u64(0),
-            );
-            let b_data = sac::CriticInput::penalty(&input, x.clone());
-            b.encoded = Some([x, r_hat, b_data]);
-        }
-        b
-    };
-    let learner = |threads| {
-        let critics = Critics::on_input(od + ad, &[16], &mut ChaCha8Rng::seed_from_u64(5), &d);
-        Sac::new(critics, 0.1, &d)
-            .with_value(ValueNet::init(
-                od,
-                &[16],
-                &mut ChaCha8Rng::seed_from_u64(8),
-                &d,
-            ))
-            .on_threads(threads)
-    };
-    let start = || ActorNet::init(od, ad, &[16], &mut ChaCha8Rng::seed_from_u64(6), &d);
-    let at = |s: u64| sac::Hyper {
-        update_actor: s % 2 == 1,
-        ..hp
-    };
-    let bits_of = |v: Vec<f32>| v.into_iter().map(f32::to_bits).collect::<Vec<_>>();
-    let state = |sac: &Sac, actor: &ActorNet, noise: &mut ChaCha8Rng| {
-        let probe = matrix(seeded(4 * (od + ad), 9, 1.0), 4, od + ad, &d);
-        let probe_obs = matrix(seeded(4 * od, 10, 1.0), 4, od, &d);
-        let (q1, q2) = sac
-            .critics
-            .forward(probe.clone(), matrix(vec![0.0; 4], 4, 1, &d));
-        let v = sac.value.as_ref().expect("a value").net.forward(probe_obs);
-        let weights: Vec<_> = actor
-            .tensors()
-            .unwrap()
-            .iter()
-            .map(|(k, t)| (k.clone(), bits_of(t.data.clone())))
-            .collect();
-        (
-            weights,
-            bits_of(read(sac.log_alpha.value.val()).unwrap()),
-            [q1, q2, v].map(|t| bits_of(read(t).unwrap())),
-            rand::Rng::next_u64(noise),
-        )
-    };
-    let losses_bits = |l: Vec<sac::Losses>| -> Vec<Vec<u64>> {
-        l.iter()
-            .map(|l| l.iter().map(|x| x.to_bits()).collect())
-            .collect()
-    };
-
-    let (mut sac, mut actor, mut noise) = (learner(1), start(), ChaCha8Rng::seed_from_u64(7));
-    let mut in_order = Vec::new();
-    for s in 1..=steps {
-        in_order.push(
-            sac.update(
-                &mut actor,
-                &frame,
-                batch_at(s),
-                &input,
-                &at(s),
-                &mut noise,
-                &d,
-            )
-            .unwrap(),
-        );
-    }
-    let want = state(&sac, &actor, &mut noise);
-
-    let (mut sac, mut actor, mut noise) = (learner(2), start(), ChaCha8Rng::seed_from_u64(7));
-    let (mut trailed, mut got) = (0, Vec::new());
-    for s in 1..=steps {
-        let done = sac
-            .update_trailing(
-                &mut actor,
-                &frame,
-                batch_at(s),
-                &input,
-                &at(s),
-                &mut noise,
-                &d,
-            )
-            .unwrap();
-        trailed += usize::from(done.this.is_none());
-        got.extend(done.before.into_iter().chain(done.this));
-    }
-    got.extend(sac.flush(&mut actor, &frame).unwrap());
-    assert!(trailed >= 3, "{trailed} actor steps trailed");
-    assert_eq!(losses_bits(got), losses_bits(in_order));
-    assert_eq!(state(&sac, &actor, &mut noise), want);
 }
 
 /// A batch drawn from a table with its rows' encodings carries, for each
