@@ -250,19 +250,19 @@ pub fn fit(
     config: &ModelConfig,
     progress: &dyn Progress,
 ) -> Result<FitOutput> {
+    // The caller's pool, before the fit's own pool of one hides it.
     let helper = super::second_thread(rayon::current_num_threads());
     super::on_one_thread(|| fit_on_this_thread(data, meta, config, progress, helper.as_ref()))
 }
 
-/// The training side of a fit, carried from epoch to epoch: the networks,
-/// their optimiser, the minibatch order and the training noise.
+/// The training side of a fit, carried from epoch to epoch besides the
+/// networks: their optimiser, the minibatch order and the training noise.
 struct Training<'a> {
     data: &'a Transitions,
     stats: &'a Normaliser,
     config: &'a ModelConfig,
     dims: Dims,
     device: Device,
-    net: Networks,
     optim: ModuleOptimizer,
     order: Vec<usize>,
     cursor: usize,
@@ -284,14 +284,16 @@ struct Trained {
 }
 
 impl Training<'_> {
-    /// Epoch `epoch`'s training steps; `None` if `stop` is raised first
-    /// (the last epoch's validation ended the fit: this one is not kept).
+    /// Epoch `epoch`'s training steps of `net`: the networks after them and
+    /// the epoch's record; `None` if `stop` is raised first (the last
+    /// epoch's validation ended the fit: this one is not kept).
     fn epoch(
         &mut self,
+        mut net: Networks,
         epoch: usize,
         stop: &AtomicBool,
         task: &dyn Task,
-    ) -> Result<Option<Trained>> {
+    ) -> Result<Option<(Networks, Trained)>> {
         let (config, dims) = (self.config, self.dims);
         let t0 = Instant::now();
         let mut sums = [0f64; 4];
@@ -313,7 +315,7 @@ impl Training<'_> {
             let b = gather(self.data, rows, self.stats, &self.device);
             let noise = elbo::draw_noise(config, rows.len(), &mut self.noise_rng);
             let noise = elbo::matrix(noise, rows.len(), dims.z_dim, &self.device);
-            let pass = elbo::elbo(&self.net, &b, noise, config);
+            let pass = elbo::elbo(&net, &b, noise, config);
             let t = &pass.terms;
             let means = Tensor::cat(
                 vec![
@@ -325,8 +327,8 @@ impl Training<'_> {
                 0,
             );
             let loss = t.elbo.clone().mean().neg();
-            let grads = GradientsParams::from_grads(loss.backward(), &self.net);
-            self.net = self.optim.step(config.lr, self.net.clone(), grads);
+            let grads = GradientsParams::from_grads(loss.backward(), &net);
+            net = self.optim.step(config.lr, net, grads);
             self.steps += 1;
 
             let means = net::read(means)?;
@@ -356,7 +358,7 @@ impl Training<'_> {
             }
         }
         let r = rows_seen.max(1) as f64;
-        Ok(Some(Trained {
+        let trained = Trained {
             epoch,
             steps: self.steps,
             train: TermMeans {
@@ -366,8 +368,9 @@ impl Training<'_> {
                 kl: sums[3] / r,
             },
             train_seconds: t0.elapsed().as_secs_f64(),
-            snapshot: self.net.valid(),
-        }))
+            snapshot: net.valid(),
+        };
+        Ok(Some((net, trained)))
     }
 }
 
@@ -407,17 +410,17 @@ fn fit_on_this_thread(
     let device = training_device();
     let baselines = (!val_rows.is_empty()).then(|| baselines(data, &val_rows, &stats));
     let batch = config.batch_size.min(train_rows.len());
+    let mut net = Some(Networks::init(
+        dims,
+        &config.hidden,
+        &mut rng(config.seed, stream::INIT),
+        &device,
+    ));
     let mut training = Training {
         data,
         stats: &stats,
         config,
         dims,
-        net: Networks::init(
-            dims,
-            &config.hidden,
-            &mut rng(config.seed, stream::INIT),
-            &device,
-        ),
         device,
         optim: crate::optim::FusedAdam::of(config).init(),
         steps_per_epoch: config
@@ -490,6 +493,9 @@ fn fit_on_this_thread(
     let stop = AtomicBool::new(false);
     let mut trained = None;
     for epoch in 1..=config.epochs + 1 {
+        // Moved, not cloned, into the training: Adam then updates
+        // parameters no other handle shares.
+        let current = net.take();
         let (stops, next) = super::both(
             helper,
             || -> Result<bool> {
@@ -497,9 +503,9 @@ fn fit_on_this_thread(
                 stop.store(stops, Ordering::Relaxed);
                 Ok(stops)
             },
-            || match epoch <= config.epochs {
-                true => training.epoch(epoch, &stop, &*task),
-                false => Ok(None),
+            || match current {
+                Some(n) if epoch <= config.epochs => training.epoch(n, epoch, &stop, &*task),
+                _ => Ok(None),
             },
         );
         // A stop comes before anything the dropped epoch met.
@@ -507,7 +513,7 @@ fn fit_on_this_thread(
             break;
         }
         match next? {
-            Some(t) => trained = Some(t),
+            Some((n, t)) => (net, trained) = (Some(n), Some(t)),
             None => break,
         }
     }

@@ -496,18 +496,32 @@ fn fit_refuses_bad_data() {
     ));
 }
 
-#[test]
-fn early_stopping_keeps_the_best_epoch() {
-    let (data, meta) = linear_gaussian(10, 20, 8);
-    // A learning rate this high makes the validation ELBO wander, so
-    // patience 1 stops the fit before its 30 epochs.
-    let config = ModelConfig {
+/// A fit that stops early on `linear_gaussian(10, 20, 8)`: a learning
+/// rate this high makes the validation ELBO wander, so patience 1 stops
+/// the fit before its 30 epochs.
+fn wandering() -> ModelConfig {
+    ModelConfig {
         epochs: 30,
         early_stopping_patience: 1,
         lr: 3e-2,
         hidden: vec![16],
         ..small(LatentKind::Gaussian)
-    };
+    }
+}
+
+/// `f` on a rayon pool of `threads` threads.
+pub(crate) fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("a thread pool")
+        .install(f)
+}
+
+#[test]
+fn early_stopping_keeps_the_best_epoch() {
+    let (data, meta) = linear_gaussian(10, 20, 8);
+    let config = wandering();
     let out = fit(&data, &meta, &config, &NoProgress).unwrap();
     let vals: Vec<f64> = out
         .epochs
@@ -539,29 +553,16 @@ fn early_stopping_keeps_the_best_epoch() {
 #[test]
 fn a_fit_on_two_threads_gives_the_bits_of_one() {
     let (data, meta) = linear_gaussian(10, 20, 8);
-    let stopping = ModelConfig {
-        epochs: 30,
-        early_stopping_patience: 1,
-        lr: 3e-2,
-        hidden: vec![16],
-        ..small(LatentKind::Gaussian)
-    };
     let plain = |kind| ModelConfig {
         epochs: 3,
         ..small(kind)
     };
     for config in [
-        stopping,
+        wandering(),
         plain(LatentKind::Gaussian),
         plain(LatentKind::Categorical),
     ] {
-        let on = |threads| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            pool.install(|| fit(&data, &meta, &config, &NoProgress).unwrap())
-        };
+        let on = |threads| on_threads(threads, || fit(&data, &meta, &config, &NoProgress).unwrap());
         let (one, two) = (on(1), on(2));
         let files = |o: &FitOutput| {
             let tmp = tempfile::tempdir().unwrap();

@@ -15,7 +15,7 @@ use super::*;
 use crate::model::LatentKind;
 use crate::model::elbo::matrix;
 use crate::model::net::read;
-use crate::model::tests::{linear_gaussian_with, small};
+use crate::model::tests::{linear_gaussian_with, on_threads, small};
 use crate::penalty::{FeatureMode, PenaltyConfig};
 use crate::policy::Sampling;
 
@@ -628,13 +628,7 @@ fn two_threads_give_the_bits_of_one() {
     ] {
         let meta = no_env_meta(data);
         let inputs = lvrep_inputs(data, &meta, model, penalty);
-        let on = |threads| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            pool.install(|| train(&inputs, &config, &NoProgress).unwrap())
-        };
+        let on = |threads| on_threads(threads, || train(&inputs, &config, &NoProgress).unwrap());
         let (one, two) = (on(1), on(2));
         assert_eq!(bits(&one.last), bits(&two.last), "{what}");
         // Every logged number but the wall time.
