@@ -609,6 +609,67 @@ def scores(rows, algos, small, peers):
     return md
 
 
+def against_best(rows, ours, small, peers):
+    """The lines comparing `ours` with the best d3rlpy peer of each of
+    `small` (the peer with the highest mean score there): the difference of
+    the means and its 95% interval by Welch's t (sample variances, Welch–
+    Satterthwaite degrees of freedom), so a gap the seeds' spread cannot
+    tell from zero reads apart from one it can. Datasets where either side
+    has fewer than two runs are left out of the interval."""
+    from scipy import stats
+
+    def scores_of(ds, al):
+        return [r["final"]["score"] for r in rows[ds].get(al, [])]
+
+    def welch(samples):
+        """Half the 95% interval of a sum of independent means, one per
+        sample in `samples` (each of two or more values), by Welch's t."""
+        v = [np.var(s, ddof=1) / len(s) for s in samples]
+        if sum(v) == 0:
+            return 0.0
+        dof = sum(v) ** 2 / sum(vi ** 2 / (len(s) - 1) for vi, s in zip(v, samples))
+        return stats.t.ppf(0.975, dof) * np.sqrt(sum(v))
+
+    md = [f"| dataset | {ours} | best peer | difference | 95% interval | reading |",
+          "|---|---|---|---|---|---|"]
+    counts = {}
+    for ds in small:
+        mine = scores_of(ds, ours)
+        theirs = {al: scores_of(ds, al) for al in peers if al in rows[ds]}
+        if not mine or not theirs:
+            continue
+        best = max(theirs, key=lambda al: np.mean(theirs[al]))
+        other = theirs[best]
+        diff = np.mean(mine) - np.mean(other)
+        interval, reading = "–", "above" if diff >= 0 else "below"
+        if len(mine) >= 2 and len(other) >= 2:
+            half = welch([mine, other])
+            interval = f"{diff - half:+.1f} to {diff + half:+.1f}"
+            if abs(diff) <= half:
+                reading += ", within the interval"
+        counts[reading] = counts.get(reading, 0) + 1
+        md.append(f"| {ds} | {np.mean(mine):.1f} [{len(mine)}] | {best} {np.mean(other):.1f} "
+                  f"[{len(other)}] | {diff:+.1f} | {interval} | {reading} |")
+    total = sum(counts.values())
+    order = ["above", "above, within the interval", "below, within the interval", "below"]
+    summary = "; ".join(f"{reading} on {counts[reading]}" for reading in order if reading in counts)
+    md += ["", f"Of {total} datasets: {summary}. \"Within the interval\": the 95% interval "
+           "of the difference holds 0, so these seeds do not tell the two apart. The best "
+           "peer is chosen by its mean on each dataset, which favours the peer whose seeds "
+           "ran high, so the differences lean against LV-Rep."]
+    # The average over the datasets against each peer that has them all,
+    # two runs or more on each: the mean of the per-dataset differences,
+    # its interval from the sum of their variances.
+    for peer in peers:
+        pairs = [(scores_of(ds, ours), scores_of(ds, peer)) for ds in small]
+        if all(len(m) >= 2 and len(t) >= 2 for m, t in pairs):
+            diff = np.mean([np.mean(m) - np.mean(t) for m, t in pairs])
+            half = welch([s for pair in pairs for s in pair]) / len(pairs)
+            md += ["", f"Average over the {len(pairs)} datasets against {peer}: {diff:+.1f}, "
+                   f"95% interval {diff - half:+.1f} to {diff + half:+.1f}."]
+    return md
+
+
 def over_fastest(seconds, lv_rep, text):
     """`text(algorithm, ratio, peer)` for each of `lv_rep` in `seconds`
     (algorithm → mean seconds), its ratio over the fastest d3rlpy peer's,
@@ -709,6 +770,9 @@ def table(a):
     if len(small) < len(rows):
         md += ["", "The averages leave out the large versions (`-large`), which repeat a dataset "
                "above at ten times its size."]
+    if headline:
+        md += ["", f"### `{headline[0]}` against the best peer, with the seeds' spread", ""]
+        md += against_best(rows, headline[0], small, peers)
     md += times(rows, headline)
     if probes:
         md += ["", "## lvrep's other settings and controls", "",
