@@ -58,7 +58,7 @@ the pair's model and penalty under the same settings, the critic on [φ, s, a]
 TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8;
 `+sa+v7` with IQL's in-sample critic under the same actor
 (`value_expectile` 0.7), the setting the report leads with (HEADLINE);
-`+sa+v9` the same at τ = 0.9; `+sa+v7+m128` the same with 128 random
+`+sa+v9` the same at τ = 0.9; `+sa+v7+p0` with β = 0 (its ablation); `+sa+v7+m128` the same with 128 random
 features (`num_features`), `+sa+v7+m128+f71` that with `+f71`'s fit,
 and `+sa+v7+m128+f71+b128` that with 128 transitions a train step
 (`batch_size`; the peers' 256).
@@ -433,6 +433,10 @@ LVREP_PIPELINES = {
     # (halfcheetah-random, where τ = 0.7 ends at 2.5; seed 0 ends there at
     # 0.9 too).
     "lvrep+td3bc+sa+v9": V7.replace("value_expectile = 0.7\n", "value_expectile = 0.9\n"),
+    # `+sa+v7`'s ablation: the penalty's weight β at 0 (φ still in the
+    # critics' input, b in neither the targets nor the actor), as `+sa+p0`
+    # is `+sa`'s.
+    "lvrep+td3bc+sa+v7+p0": sa_train_with(V7, "penalty_weight = 0.0\n"),
     # `+sa+v7` with m = 128 random features (`num_features`; φ's length, so
     # the critics' input) in place of d_z = 256: the train step's cheaper
     # φ, b and critics, the fit unchanged.
