@@ -58,8 +58,9 @@ the pair's model and penalty under the same settings, the critic on [φ, s, a]
 TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8;
 `+sa+v7` with IQL's in-sample critic under the same actor
 (`value_expectile` 0.7), the setting the report leads with (HEADLINE);
-`+sa+v9` the same at τ = 0.9; `+sa+v7+p0` with β = 0 (its ablation); `+sa+v7+m128` the same with 128 random
-features (`num_features`), `+sa+v7+m128+f71` that with `+f71`'s fit,
+`+sa+v9` the same at τ = 0.9; `+sa+v7+p0` with β = 0 (its ablation);
+`+sa+v7+m128` the same with 128 random features (`num_features`),
+`+sa+v7+m128+f71` that with `+f71`'s fit,
 and `+sa+v7+m128+f71+b128` that with 128 transitions a train step
 (`batch_size`; the peers' 256).
 `lvrep+awr+sa`: `+sa` with the actor's Q and behaviour terms replaced by
@@ -651,12 +652,13 @@ def against_best(rows, ours, small, peers):
             interval = f"{diff - half:+.1f} to {diff + half:+.1f}"
             if abs(diff) <= half:
                 reading += ", within the interval"
+        else:
+            reading += ", one run"
         counts[reading] = counts.get(reading, 0) + 1
         md.append(f"| {ds} | {np.mean(mine):.1f} [{len(mine)}] | {best} {np.mean(other):.1f} "
                   f"[{len(other)}] | {diff:+.1f} | {interval} | {reading} |")
     total = sum(counts.values())
-    order = ["above", "above, within the interval", "below, within the interval", "below"]
-    summary = "; ".join(f"{reading} on {counts[reading]}" for reading in order if reading in counts)
+    summary = "; ".join(f"{reading} on {n}" for reading, n in sorted(counts.items()))
     md += ["", f"Of {total} datasets: {summary}. \"Within the interval\": the 95% interval "
            "of the difference holds 0, so these seeds do not tell the two apart. The best "
            "peer is chosen by its mean on each dataset, which favours the peer whose seeds "
