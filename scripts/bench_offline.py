@@ -572,6 +572,11 @@ PIPELINE_DOC = """
 """
 
 
+def final_scores(rows, ds, al):
+    """The last policy's score of each run of `al` on `ds` (none: [])."""
+    return [r["final"]["score"] for r in rows[ds].get(al, [])]
+
+
 def scores(rows, algos, small, peers):
     """The score table of `algos`: a row per dataset, the average over
     `small` where an algorithm has them all, and the average over the
@@ -589,7 +594,7 @@ def scores(rows, algos, small, peers):
             if not runs:
                 cells.append("–")
                 continue
-            s = [r["final"]["score"] for r in runs]
+            s = final_scores(rows, ds, al)
             w = np.mean([r["wall_seconds"] for r in runs])
             per_algo[al][ds] = np.mean(s)
             cells.append(f"{np.mean(s):.1f} ± {np.std(s):.1f} [{len(s)}], {w:.0f} s")
@@ -623,9 +628,6 @@ def against_best(rows, ours, small, peers):
     has fewer than two runs are left out of the interval."""
     from scipy import stats
 
-    def scores_of(ds, al):
-        return [r["final"]["score"] for r in rows[ds].get(al, [])]
-
     def welch(samples):
         """Half the 95% interval of a sum of independent means, one per
         sample in `samples` (each of two or more values), by Welch's t."""
@@ -639,8 +641,8 @@ def against_best(rows, ours, small, peers):
           "|---|---|---|---|---|---|"]
     counts = {}
     for ds in small:
-        mine = scores_of(ds, ours)
-        theirs = {al: scores_of(ds, al) for al in peers if al in rows[ds]}
+        mine = final_scores(rows, ds, ours)
+        theirs = {al: final_scores(rows, ds, al) for al in peers if al in rows[ds]}
         if not mine or not theirs:
             continue
         best = max(theirs, key=lambda al: np.mean(theirs[al]))
@@ -667,7 +669,7 @@ def against_best(rows, ours, small, peers):
     # two runs or more on each: the mean of the per-dataset differences,
     # its interval from the sum of their variances.
     for peer in peers:
-        pairs = [(scores_of(ds, ours), scores_of(ds, peer)) for ds in small]
+        pairs = [(final_scores(rows, ds, ours), final_scores(rows, ds, peer)) for ds in small]
         if all(len(m) >= 2 and len(t) >= 2 for m, t in pairs):
             diff = np.mean([np.mean(m) - np.mean(t) for m, t in pairs])
             half = welch([s for pair in pairs for s in pair]) / len(pairs)
