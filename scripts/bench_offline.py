@@ -59,6 +59,8 @@ TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8;
 `+sa+v7` with IQL's in-sample critic under the same actor
 (`value_expectile` 0.7), the setting the report leads with (HEADLINE);
 `+sa+v9` the same at τ = 0.9; `+sa+v7+p0` with β = 0 (its ablation);
+`+sa+v7+pt5` with the critics' targets half V(s′), half `+sa`'s at the
+actor's next action (`policy_target_weight` 0.5);
 `+sa+v7+m128` the same with 128 random features (`num_features`),
 `+sa+v7+m128+f71` that with `+f71`'s fit,
 and `+sa+v7+m128+f71+b128` that with 128 transitions a train step
@@ -438,6 +440,12 @@ LVREP_PIPELINES = {
     # critics' input, b in neither the targets nor the actor), as `+sa+p0`
     # is `+sa`'s.
     "lvrep+td3bc+sa+v7+p0": sa_train_with(V7, "penalty_weight = 0.0\n"),
+    # `+sa+v7` with the critics' targets half in-sample, half `+sa`'s
+    # (`policy_target_weight` 0.5: (V(s′) + min Q̄(s′,a′) − β b(s′,a′))/2,
+    # a′ the actor's smoothed next action): between `+v7`, which stays at
+    # 2.5 on halfcheetah-random, and `+sa`, which gets 8.2 there and
+    # collapses on walker2d-expert.
+    "lvrep+td3bc+sa+v7+pt5": sa_train_with(V7, "policy_target_weight = 0.5\n"),
     # `+sa+v7` with m = 128 random features (`num_features`; φ's length, so
     # the critics' input) in place of d_z = 256: the train step's cheaper
     # φ, b and critics, the fit unchanged.

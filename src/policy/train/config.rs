@@ -116,6 +116,12 @@ pub struct TrainConfig {
     /// actor's loss reads Q at π(s). Not with `bc`. Default 0 (off: SAC's
     /// targets).
     pub value_expectile: f64,
+    /// With `value_expectile`: the weight λ of the actor's next action in
+    /// the critics' targets, r − β b(s,a) + γ(1−d)[(1−λ) V(s′) + λ (min
+    /// Q̄(s′,a′) − β b(s′,a′) − α log π(a′|s′))], a′ drawn as SAC's (with
+    /// `target_noise`'s smoothing): between IQL's in-sample targets (0)
+    /// and SAC's (1). Not the paper's, nor IQL's. Default 0 (in-sample).
+    pub policy_target_weight: f64,
     /// `lvrep_sac`: the critics see the latent z̄(s,a) (the prior's mean,
     /// or its class probabilities) beside φ, as public LV-Rep code feeds
     /// z to a learned layer in its critic; b stays φᵀΣ⁻¹φ. Not the paper's
@@ -204,6 +210,7 @@ impl Default for TrainConfig {
             awr_temperature: 0.0,
             awr_max_weight: 100.0,
             value_expectile: 0.0,
+            policy_target_weight: 0.0,
             critic_latent: false,
             critic_state_action: false,
             learn_features: false,
@@ -303,6 +310,18 @@ impl TrainConfig {
         if self.value_expectile > 0.0 && self.algo == Algo::Bc {
             return bad(
                 "`value_expectile` sets how `sac`'s and `lvrep_sac`'s critics learn; `bc` has none"
+                    .into(),
+            );
+        }
+        if !(0.0..=1.0).contains(&self.policy_target_weight) {
+            return bad(format!(
+                "`policy_target_weight` must be in [0, 1] (got {})",
+                self.policy_target_weight
+            ));
+        }
+        if self.policy_target_weight > 0.0 && self.value_expectile == 0.0 {
+            return bad(
+                "`policy_target_weight` mixes the expectile critic's V(s′) with the actor's next action in the critics' targets: it needs `value_expectile`"
                     .into(),
             );
         }
@@ -480,6 +499,11 @@ mod tests {
             ..in_sample.clone()
         };
         assert!(q_term.validate().is_ok());
+        let mixed = TrainConfig {
+            policy_target_weight: 1.0,
+            ..q_term.clone()
+        };
+        assert!(mixed.validate().is_ok());
         for (bad, name) in [
             (
                 TrainConfig {
@@ -530,6 +554,27 @@ mod tests {
                     ..in_sample.clone()
                 },
                 "`bc` has none",
+            ),
+            (
+                TrainConfig {
+                    policy_target_weight: 0.5,
+                    ..ok.clone()
+                },
+                "it needs `value_expectile`",
+            ),
+            (
+                TrainConfig {
+                    policy_target_weight: 1.5,
+                    ..in_sample.clone()
+                },
+                "`policy_target_weight` must be in [0, 1]",
+            ),
+            (
+                TrainConfig {
+                    policy_target_weight: f64::NAN,
+                    ..in_sample.clone()
+                },
+                "`policy_target_weight` must be in [0, 1]",
             ),
         ] {
             let e = bad.validate().unwrap_err().to_string();

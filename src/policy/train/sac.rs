@@ -92,6 +92,10 @@ pub struct Hyper {
     /// With a [`Value`] in the learner: its expectile (`train`'s
     /// `value_expectile`).
     pub value_expectile: f64,
+    /// With a [`Value`]: the weight λ of the actor's next action in the
+    /// targets, (1−λ) V(s′) + λ (SAC's target) (`train`'s
+    /// `policy_target_weight`).
+    pub policy_target_weight: f64,
 }
 
 impl Hyper {
@@ -117,6 +121,7 @@ impl Hyper {
             awr_temperature: c.awr_temperature,
             awr_max_weight: c.awr_max_weight,
             value_expectile: c.value_expectile,
+            policy_target_weight: c.policy_target_weight,
         }
     }
 
@@ -270,6 +275,53 @@ impl Sac {
         }
     }
 
+    /// v of the critics' targets y = r − β b(s,a) + γ(1−d) v, no
+    /// gradient, at next states `next_obs` (raw): V(s′) of the expectile
+    /// critic; SAC's value of π's a′ at s′ (the target critics, b and the
+    /// entropy term: min Q̄(s′,a′) − β b(s′,a′) − α log π(a′|s′)) without
+    /// one; with one and `policy_target_weight` λ > 0, (1−λ) V(s′) + λ
+    /// times SAC's. SAC's draws its noise from `noise`.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn next_value(
+        &self,
+        actor: &ActorNet,
+        frame: &Frame,
+        next_obs: Tensor<2>,
+        ad: usize,
+        input: &impl CriticInput,
+        hp: &Hyper,
+        noise: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> Tensor<2> {
+        let rows = next_obs.dims()[0];
+        let policy_value = |noise: &mut ChaCha8Rng| {
+            let alpha = self.log_alpha.value.val().exp().detach().reshape([1, 1]);
+            let e = matrix(normals(noise, rows * ad), rows, ad, device);
+            let next = actor.sample(frame.norm(next_obs.clone()), e);
+            let (mut next_a, next_logp) = (next.action.detach(), next.log_prob.detach());
+            if hp.target_noise > 0.0 {
+                let eps = matrix(normals(noise, rows * ad), rows, ad, device);
+                next_a = smoothed(next_a, eps, hp.target_noise, hp.target_noise_clip);
+            }
+            let (x_n, r_n) = input.encode(next_obs.clone(), frame.raw(next_a), noise);
+            let (x_n, r_n) = (x_n.detach(), r_n.detach());
+            let v = self.target.min(x_n.clone(), r_n) - alpha * next_logp;
+            if hp.next_b == 0.0 {
+                v
+            } else {
+                v + input.penalty(x_n) * hp.next_b
+            }
+        };
+        let Some(value) = &self.value else {
+            return policy_value(noise);
+        };
+        let v = value.net.forward(frame.norm(next_obs.clone())).detach();
+        match hp.policy_target_weight {
+            w if w > 0.0 => v * (1.0 - w) + policy_value(noise) * w,
+            _ => v,
+        }
+    }
+
     /// One update of the critics, the actor and α on `b`, then the targets.
     /// The policy noise and the input's draws come from `noise`, in a fixed
     /// order, so the same generator state gives the same update.
@@ -288,23 +340,7 @@ impl Sac {
         let ad = b.act.dims()[1];
         let alpha = self.log_alpha.value.val().exp().detach().reshape([1, 1]);
 
-        // Targets (no gradient): V(s′), or the target critics at π's a′.
-        let (mut v, x_n) = match &self.value {
-            Some(value) => (value.net.forward(frame.norm(b.next_obs)).detach(), None),
-            None => {
-                let e = matrix(normals(noise, rows * ad), rows, ad, device);
-                let next = actor.sample(frame.norm(b.next_obs.clone()), e);
-                let (mut next_a, next_logp) = (next.action.detach(), next.log_prob.detach());
-                if hp.target_noise > 0.0 {
-                    let eps = matrix(normals(noise, rows * ad), rows, ad, device);
-                    next_a = smoothed(next_a, eps, hp.target_noise, hp.target_noise_clip);
-                }
-                let (x_n, r_n) = input.encode(b.next_obs, frame.raw(next_a), noise);
-                let (x_n, r_n) = (x_n.detach(), r_n.detach());
-                let v = self.target.min(x_n.clone(), r_n) - alpha.clone() * next_logp;
-                (v, Some(x_n))
-            }
-        };
+        let v = self.next_value(actor, frame, b.next_obs, ad, input, hp, noise, device);
         let logged = b.act.clone();
         let (x, r_hat, b_data) = match b.encoded {
             Some([x, r_hat, b_data]) => (x, r_hat, b_data),
@@ -316,11 +352,6 @@ impl Sac {
             }
         };
         let mut reward = b.reward;
-        if let Some(x_n) = x_n
-            && hp.next_b != 0.0
-        {
-            v = v + input.penalty(x_n) * hp.next_b;
-        }
         if hp.reward_b != 0.0 {
             reward = reward + b_data.clone() * hp.reward_b;
         }

@@ -1219,3 +1219,68 @@ fn the_actor_on_q1_follows_q1_alone() {
     assert_eq!(run(1e3, true), run(1e3, false));
     assert_ne!(run(-1e3, true), run(-1e3, false));
 }
+
+/// The critics' targets under `policy_target_weight` λ against their two
+/// ends: at λ = 0 V(s′) itself, at λ = 1 the bits of SAC's targets (no
+/// expectile critic; the same noise), between them (1−λ) of the one plus
+/// λ of the other, here with b in both the targets and the mix.
+#[test]
+fn the_policy_target_weight_mixes_v_with_sacs_target() {
+    struct Penalised;
+    impl sac::CriticInput for Penalised {
+        fn encode(
+            &self,
+            obs: Tensor<2>,
+            act: Tensor<2>,
+            rng: &mut ChaCha8Rng,
+        ) -> (Tensor<2>, Tensor<2>) {
+            sac::StateAction(None).encode(obs, act, rng)
+        }
+        fn penalty(&self, x: Tensor<2>) -> Tensor<2> {
+            x.square().sum_dim(1)
+        }
+    }
+    let d = cpu().autodiff();
+    let (od, ad, rows) = (3, 2, 16);
+    let frame = unit_frame(od, ad, &d);
+    let critics = Critics::on_input(od + ad, &[16], &mut ChaCha8Rng::seed_from_u64(5), &d);
+    let net = ValueNet::init(od, &[16], &mut ChaCha8Rng::seed_from_u64(8), &d);
+    let plain = Sac::new(critics.clone(), 0.2, &d);
+    let with_v = Sac::new(critics, 0.2, &d).with_value(net.clone());
+    let actor = ActorNet::init(od, ad, &[16], &mut ChaCha8Rng::seed_from_u64(6), &d);
+    let next_obs = matrix(seeded(rows * od, 4, 1.0), rows, od, &d);
+    let v = |sac: &Sac, policy_target_weight| {
+        let hp = sac::Hyper {
+            value_expectile: 0.7,
+            policy_target_weight,
+            target_noise: 0.2,
+            next_b: -0.3,
+            ..hyper(ad)
+        };
+        let mut noise = ChaCha8Rng::seed_from_u64(7);
+        let v = sac.next_value(
+            &actor,
+            &frame,
+            next_obs.clone(),
+            ad,
+            &Penalised,
+            &hp,
+            &mut noise,
+            &d,
+        );
+        read(v).expect("v")
+    };
+    let sac_target = v(&plain, 0.0);
+    assert_eq!(v(&with_v, 1.0), sac_target);
+    let v_next = read(net.forward(frame.norm(next_obs.clone()))).expect("V");
+    assert_eq!(v(&with_v, 0.0), v_next);
+    assert_ne!(v_next, sac_target);
+    let lambda = 0.3;
+    for ((m, v), p) in v(&with_v, lambda).iter().zip(&v_next).zip(&sac_target) {
+        let want = (1.0 - lambda) * f64::from(*v) + lambda * f64::from(*p);
+        assert!(
+            (f64::from(*m) - want).abs() < 1e-5 * want.abs().max(1.0),
+            "{m} against {want}"
+        );
+    }
+}
