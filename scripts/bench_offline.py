@@ -585,6 +585,18 @@ PIPELINE_DOC = """
 """
 
 
+@functools.cache
+def zero_action_score(env_id, episodes):
+    """The score of the policy whose action is always 0 (the robot does
+    nothing), evaluated as a run's last policy is (seed 0): the floor a
+    policy must clear to have learned to move, near which the random
+    datasets' scores sit."""
+    import gymnasium as gym
+    dim = gym.make(env_id).action_space.shape[0]
+    m, _ = evaluate(env_id, lambda _: np.zeros(dim), episodes, 0)
+    return score(env_id, m)
+
+
 def final_scores(rows, ds, al):
     """The last policy's score of each run of `al` on `ds` (none: [])."""
     return [r["final"]["score"] for r in rows[ds].get(al, [])]
@@ -596,8 +608,8 @@ def scores(rows, algos, small, peers):
     datasets of each d3rlpy peer in `peers` that lacks some (an
     algorithm without one of them gets "–"), so that a peer or a probe
     run on fewer datasets still has an average to compare."""
-    md = ["| dataset | behaviour | " + " | ".join(algos) + " |",
-          "|---|---|" + "---|" * len(algos)]
+    md = ["| dataset | behaviour | zero action | " + " | ".join(algos) + " |",
+          "|---|---|---|" + "---|" * len(algos)]
     per_algo = {al: {} for al in algos}  # dataset → mean score
     covered = {al: [ds for ds in small if al in rows[ds]] for al in peers}
     for ds in sorted(rows):
@@ -614,12 +626,15 @@ def scores(rows, algos, small, peers):
         manifest = dataset_file(ds, "manifest.json")
         behaviour = (f"{json.loads(manifest.read_text())['normalized_score']:.1f}"
                      if manifest.exists() else "–")
-        md.append(f"| {ds} | {behaviour} | " + " | ".join(cells) + " |")
+        episodes = {r["settings"]["episodes"] for runs in rows[ds].values() for r in runs}
+        env_id = next(iter(rows[ds].values()))[0]["env"]
+        zero = (f"{zero_action_score(env_id, episodes.pop()):.1f}" if len(episodes) == 1 else "–")
+        md.append(f"| {ds} | {behaviour} | {zero} | " + " | ".join(cells) + " |")
 
     def average(datasets):
         return " | ".join(f"{np.mean([per_algo[al][ds] for ds in datasets]):.1f}"
                           if all(ds in per_algo[al] for ds in datasets) else "–" for al in algos)
-    md.append(f"| average | | {average(small)} |")
+    md.append(f"| average | | | {average(small)} |")
     # And over the datasets of each d3rlpy peer that lacks some, the most
     # covered first.
     seen = []
@@ -628,7 +643,7 @@ def scores(rows, algos, small, peers):
         if cover and len(cover) < len(small) and cover not in seen:
             seen.append(cover)
             names = ", ".join(cover) if len(cover) <= 3 else f"the {len(cover)} datasets"
-            md.append(f"| average of {names} {peer} has | | {average(cover)} |")
+            md.append(f"| average of {names} {peer} has | | | {average(cover)} |")
     return md
 
 
@@ -780,7 +795,8 @@ def table(a):
     md = ["# Offline benchmark: LV-Rep against d3rlpy", "",
           "D4RL normalised score of the last policy, mean ± std over seeds (seeds in brackets);",
           "wall time per run in seconds (training and its evaluations; lvrep's includes `fit` and",
-          "`penalty`). `behaviour` is the dataset's own score (its manifest). Made by",
+          "`penalty`). `behaviour` is the dataset's own score (its manifest); `zero action` the",
+          "score of a policy whose action is always 0, evaluated as a seed-0 run's policies are. Made by",
           "`scripts/bench_offline.py` (how each algorithm is set up is written there); every run",
           "is in `reports/benchmarks/runs/`. Settings of the runs in these tables:", ""]
     md += [f"- `{st}`" for st in settings]
