@@ -61,8 +61,10 @@ TD3's); `+sa+z64` with a 64-dim latent (`latent_dim`) and ℓ = 8;
 `+sa+v9` the same at τ = 0.9; `+sa+v7+p0` with β = 0 (its ablation);
 `+sa+v7+pt5` with the critics' targets half V(s′), half `+sa`'s at the
 actor's next action (`policy_target_weight` 0.5), `+sa+v7+pt25` a quarter
-(0.25); `+sa+v7+bc2` with the behaviour term halved (`bc_weight` 0.2,
-TD3+BC's α = 5);
+(0.25), `+sa+v7+pt1g` all of it where the twin target critics agree at
+the actor's next action as well as at the data, less where they do not
+(`policy_target_gate`); `+sa+v7+bc2` with the behaviour term halved
+(`bc_weight` 0.2, TD3+BC's α = 5);
 `+sa+v7+m128` the same with 128 random features (`num_features`),
 `+sa+v7+m128+f71` that with `+f71`'s fit,
 and `+sa+v7+m128+f71+b128` that with 128 transitions a train step
@@ -452,6 +454,13 @@ LVREP_PIPELINES = {
     # 0.25): `+pt5` lifts halfcheetah-random but falls in the second half
     # of its walker2d-medium-replay runs, where `+v7` holds.
     "lvrep+td3bc+sa+v7+pt25": sa_train_with(V7, "policy_target_weight = 0.25\n"),
+    # `+sa+v7` with the critics' targets at the actor's next action
+    # (`policy_target_weight` 1, `+sa`'s) row by row as far as the twin
+    # target critics agree there as well as at the data, V(s′) where they
+    # do not (`policy_target_gate`: weight min(1, d̄/dᵢ)): `+sa`'s targets
+    # where the data covers the actor's actions (halfcheetah-random,
+    # where `+sa` gets 8.2 and `+v7` 2.5), `+v7`'s where it does not.
+    "lvrep+td3bc+sa+v7+pt1g": sa_train_with(V7, "policy_target_weight = 1.0\npolicy_target_gate = true\n"),
     # `+sa+v7` with the behaviour term at half its weight (`bc_weight`
     # 0.2, TD3+BC's α = 5): on halfcheetah-random `+v7`'s last policy
     # scores what a zero action does (2.5 against 2.3), the behaviour

@@ -485,6 +485,7 @@ impl<'a> Run<'a> {
             awr_max_weight: 100.0,
             value_expectile: 0.0,
             policy_target_weight: 0.0,
+            policy_target_gate: false,
         };
         // The buffer keeps every step; sized up front for up to 2^20 of them.
         let rows = config.steps.min(1 << 20) as usize;

@@ -122,6 +122,13 @@ pub struct TrainConfig {
     /// `target_noise`'s smoothing): between IQL's in-sample targets (0)
     /// and SAC's (1). Not the paper's, nor IQL's. Default 0 (in-sample).
     pub policy_target_weight: f64,
+    /// With `policy_target_weight` λ: row i's weight of the actor's next
+    /// action is λ·min(1, d̄/dᵢ) instead of λ, dᵢ = |Q̄₁ − Q̄₂| of the target
+    /// critics at (s′ᵢ, a′ᵢ) and d̄ the batch's mean of it at the data's own
+    /// (s, a): where the twin critics disagree more at the actor's next
+    /// action than at the data, the target leans to V(s′). Not the
+    /// paper's, nor IQL's. Default false.
+    pub policy_target_gate: bool,
     /// `lvrep_sac`: the critics see the latent z̄(s,a) (the prior's mean,
     /// or its class probabilities) beside φ, as public LV-Rep code feeds
     /// z to a learned layer in its critic; b stays φᵀΣ⁻¹φ. Not the paper's
@@ -211,6 +218,7 @@ impl Default for TrainConfig {
             awr_max_weight: 100.0,
             value_expectile: 0.0,
             policy_target_weight: 0.0,
+            policy_target_gate: false,
             critic_latent: false,
             critic_state_action: false,
             learn_features: false,
@@ -322,6 +330,12 @@ impl TrainConfig {
         if self.policy_target_weight > 0.0 && self.value_expectile == 0.0 {
             return bad(
                 "`policy_target_weight` mixes the expectile critic's V(s′) with the actor's next action in the critics' targets: it needs `value_expectile`"
+                    .into(),
+            );
+        }
+        if self.policy_target_gate && self.policy_target_weight == 0.0 {
+            return bad(
+                "`policy_target_gate` scales the actor's next action's weight in the critics' targets: it needs `policy_target_weight` above 0"
                     .into(),
             );
         }
@@ -504,6 +518,11 @@ mod tests {
             ..q_term.clone()
         };
         assert!(mixed.validate().is_ok());
+        let gated = TrainConfig {
+            policy_target_gate: true,
+            ..mixed.clone()
+        };
+        assert!(gated.validate().is_ok());
         for (bad, name) in [
             (
                 TrainConfig {
@@ -575,6 +594,13 @@ mod tests {
                     ..in_sample.clone()
                 },
                 "`policy_target_weight` must be in [0, 1]",
+            ),
+            (
+                TrainConfig {
+                    policy_target_gate: true,
+                    ..in_sample.clone()
+                },
+                "needs `policy_target_weight` above 0",
             ),
         ] {
             let e = bad.validate().unwrap_err().to_string();

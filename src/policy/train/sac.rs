@@ -96,6 +96,9 @@ pub struct Hyper {
     /// targets, (1−λ) V(s′) + λ (SAC's target) (`train`'s
     /// `policy_target_weight`).
     pub policy_target_weight: f64,
+    /// `train`'s `policy_target_gate`: λ scaled per row by min(1, d̄/dᵢ)
+    /// of the twin target critics' disagreement (see [`Sac::next_value`]).
+    pub policy_target_gate: bool,
 }
 
 impl Hyper {
@@ -122,6 +125,7 @@ impl Hyper {
             awr_max_weight: c.awr_max_weight,
             value_expectile: c.value_expectile,
             policy_target_weight: c.policy_target_weight,
+            policy_target_gate: c.policy_target_gate,
         }
     }
 
@@ -280,7 +284,9 @@ impl Sac {
     /// critic; SAC's value of π's a′ at s′ (the target critics, b and the
     /// entropy term: min Q̄(s′,a′) − β b(s′,a′) − α log π(a′|s′)) without
     /// one; with one and `policy_target_weight` λ > 0, (1−λ) V(s′) + λ
-    /// times SAC's. SAC's draws its noise from `noise`.
+    /// times SAC's, λ per row λ·min(1, d̄/dᵢ) where `data_spread` is d̄
+    /// (the target critics' mean |Q̄₁ − Q̄₂| at the data's (s, a)) and dᵢ
+    /// the same at (s′ᵢ, a′ᵢ). SAC's draws its noise from `noise`.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn next_value(
         &self,
@@ -290,6 +296,7 @@ impl Sac {
         ad: usize,
         input: &impl CriticInput,
         hp: &Hyper,
+        data_spread: Option<f64>,
         noise: &mut ChaCha8Rng,
         device: &Device,
     ) -> Tensor<2> {
@@ -305,19 +312,27 @@ impl Sac {
             }
             let (x_n, r_n) = input.encode(next_obs.clone(), frame.raw(next_a), noise);
             let (x_n, r_n) = (x_n.detach(), r_n.detach());
-            let v = self.target.min(x_n.clone(), r_n) - alpha * next_logp;
-            if hp.next_b == 0.0 {
+            let (q1, q2) = self.target.forward(x_n.clone(), r_n);
+            let spread = (q1.clone() - q2.clone()).abs();
+            let v = q1.min_pair(q2) - alpha * next_logp;
+            let v = if hp.next_b == 0.0 {
                 v
             } else {
                 v + input.penalty(x_n) * hp.next_b
-            }
+            };
+            (v, spread)
         };
         let Some(value) = &self.value else {
-            return policy_value(noise);
+            return policy_value(noise).0;
         };
         let v = value.net.forward(frame.norm(next_obs.clone())).detach();
-        match hp.policy_target_weight {
-            w if w > 0.0 => v * (1.0 - w) + policy_value(noise) * w,
+        match (hp.policy_target_weight, data_spread) {
+            (w, None) if w > 0.0 => v * (1.0 - w) + policy_value(noise).0 * w,
+            (w, Some(d_data)) if w > 0.0 => {
+                let (q, spread) = policy_value(noise);
+                let lambda = (spread.clamp_min(1e-12).recip() * d_data).clamp_max(1.0) * w;
+                v.clone() + (q - v) * lambda
+            }
             _ => v,
         }
     }
@@ -340,9 +355,8 @@ impl Sac {
         let ad = b.act.dims()[1];
         let alpha = self.log_alpha.value.val().exp().detach().reshape([1, 1]);
 
-        let v = self.next_value(actor, frame, b.next_obs, ad, input, hp, noise, device);
         let logged = b.act.clone();
-        let (x, r_hat, b_data) = match b.encoded {
+        let encode_data = |noise: &mut ChaCha8Rng| match b.encoded {
             Some([x, r_hat, b_data]) => (x, r_hat, b_data),
             None => {
                 let (x, r_hat) = input.encode(b.obs.clone(), b.act, noise);
@@ -350,6 +364,29 @@ impl Sac {
                 let b_data = input.penalty(x.clone()).detach();
                 (x, r_hat, b_data)
             }
+        };
+        // The gate's d̄ reads the data's input first; without the gate the
+        // data's draws follow the next action's, as they always have.
+        let gated = hp.policy_target_gate && self.value.is_some() && hp.policy_target_weight > 0.0;
+        let (v, (x, r_hat, b_data)) = if gated {
+            let data = encode_data(noise);
+            let (q1, q2) = self.target.forward(data.0.clone(), data.1.clone());
+            let d_data = scalar((q1 - q2).abs().mean())?;
+            let v = self.next_value(
+                actor,
+                frame,
+                b.next_obs,
+                ad,
+                input,
+                hp,
+                Some(d_data),
+                noise,
+                device,
+            );
+            (v, data)
+        } else {
+            let v = self.next_value(actor, frame, b.next_obs, ad, input, hp, None, noise, device);
+            (v, encode_data(noise))
         };
         let mut reward = b.reward;
         if hp.reward_b != 0.0 {

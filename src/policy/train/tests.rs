@@ -1249,7 +1249,7 @@ fn the_policy_target_weight_mixes_v_with_sacs_target() {
     let with_v = Sac::new(critics, 0.2, &d).with_value(net.clone());
     let actor = ActorNet::init(od, ad, &[16], &mut ChaCha8Rng::seed_from_u64(6), &d);
     let next_obs = matrix(seeded(rows * od, 4, 1.0), rows, od, &d);
-    let v = |sac: &Sac, policy_target_weight| {
+    let gated = |sac: &Sac, policy_target_weight, data_spread| {
         let hp = sac::Hyper {
             value_expectile: 0.7,
             policy_target_weight,
@@ -1265,22 +1265,56 @@ fn the_policy_target_weight_mixes_v_with_sacs_target() {
             ad,
             &Penalised,
             &hp,
+            data_spread,
             &mut noise,
             &d,
         );
         read(v).expect("v")
     };
+    let v = |sac: &Sac, policy_target_weight| gated(sac, policy_target_weight, None);
     let sac_target = v(&plain, 0.0);
     assert_eq!(v(&with_v, 1.0), sac_target);
     let v_next = read(net.forward(frame.norm(next_obs.clone()))).expect("V");
     assert_eq!(v(&with_v, 0.0), v_next);
     assert_ne!(v_next, sac_target);
     let lambda = 0.3;
-    for ((m, v), p) in v(&with_v, lambda).iter().zip(&v_next).zip(&sac_target) {
-        let want = (1.0 - lambda) * f64::from(*v) + lambda * f64::from(*p);
+    let close = |m: f64, want: f64| {
         assert!(
-            (f64::from(*m) - want).abs() < 1e-5 * want.abs().max(1.0),
+            (m - want).abs() < 1e-5 * want.abs().max(1.0),
             "{m} against {want}"
+        )
+    };
+    let mixed = v(&with_v, lambda);
+    for ((m, v), p) in mixed.iter().zip(&v_next).zip(&sac_target) {
+        close(
+            f64::from(*m),
+            (1.0 - lambda) * f64::from(*v) + lambda * f64::from(*p),
         );
     }
+
+    // The gate: at d̄ = 0 V(s′) itself; at a d̄ above every row's dᵢ the
+    // ungated mix; between them each row's weight λ·min(1, d̄/dᵢ), so
+    // that where it is below λ at both of two d̄ it scales with d̄.
+    assert_eq!(gated(&with_v, lambda, Some(0.0)), v_next);
+    for (m, want) in gated(&with_v, lambda, Some(1e30)).iter().zip(&mixed) {
+        close(f64::from(*m), f64::from(*want));
+    }
+    let weight = |d_data| -> Vec<f64> {
+        let m = gated(&with_v, lambda, Some(d_data));
+        m.iter()
+            .zip(&v_next)
+            .zip(&sac_target)
+            .map(|((m, v), p)| f64::from(m - v) / f64::from(p - v))
+            .collect()
+    };
+    let (low, high) = (weight(1e-3), weight(2e-3));
+    let mut scaled = 0;
+    for (l, h) in low.iter().zip(&high) {
+        assert!(*l >= -1e-4 && *h <= lambda + 1e-4 && l <= h, "{l} {h}");
+        if *h < 0.9 * lambda {
+            close(*h, 2.0 * l);
+            scaled += 1;
+        }
+    }
+    assert!(scaled > 0, "no row below the cap: {high:?}");
 }
