@@ -313,26 +313,27 @@ impl Sac {
             let (x_n, r_n) = input.encode(next_obs.clone(), frame.raw(next_a), noise);
             let (x_n, r_n) = (x_n.detach(), r_n.detach());
             let (q1, q2) = self.target.forward(x_n.clone(), r_n);
-            let spread = (q1.clone() - q2.clone()).abs();
+            // The gate min(1, d̄/dᵢ), only where there is a d̄.
+            let gate = data_spread.map(|d_data| {
+                ((q1.clone() - q2.clone()).abs().clamp_min(1e-12).recip() * d_data).clamp_max(1.0)
+            });
             let v = q1.min_pair(q2) - alpha * next_logp;
             let v = if hp.next_b == 0.0 {
                 v
             } else {
                 v + input.penalty(x_n) * hp.next_b
             };
-            (v, spread)
+            (v, gate)
         };
         let Some(value) = &self.value else {
             return policy_value(noise).0;
         };
         let v = value.net.forward(frame.norm(next_obs.clone())).detach();
-        match (hp.policy_target_weight, data_spread) {
-            (w, None) if w > 0.0 => v * (1.0 - w) + policy_value(noise).0 * w,
-            (w, Some(d_data)) if w > 0.0 => {
-                let (q, spread) = policy_value(noise);
-                let lambda = (spread.clamp_min(1e-12).recip() * d_data).clamp_max(1.0) * w;
-                v.clone() + (q - v) * lambda
-            }
+        match hp.policy_target_weight {
+            w if w > 0.0 => match policy_value(noise) {
+                (q, None) => v * (1.0 - w) + q * w,
+                (q, Some(gate)) => v.clone() + (q - v) * (gate * w),
+            },
             _ => v,
         }
     }
@@ -356,10 +357,11 @@ impl Sac {
         let alpha = self.log_alpha.value.val().exp().detach().reshape([1, 1]);
 
         let logged = b.act.clone();
-        let encode_data = |noise: &mut ChaCha8Rng| match b.encoded {
+        let mut encoded = b.encoded;
+        let mut encode_data = |noise: &mut ChaCha8Rng| match encoded.take() {
             Some([x, r_hat, b_data]) => (x, r_hat, b_data),
             None => {
-                let (x, r_hat) = input.encode(b.obs.clone(), b.act, noise);
+                let (x, r_hat) = input.encode(b.obs.clone(), b.act.clone(), noise);
                 let (x, r_hat) = (x.detach(), r_hat.detach());
                 let b_data = input.penalty(x.clone()).detach();
                 (x, r_hat, b_data)
@@ -367,26 +369,28 @@ impl Sac {
         };
         // The gate's d̄ reads the data's input first; without the gate the
         // data's draws follow the next action's, as they always have.
-        let gated = hp.policy_target_gate && self.value.is_some() && hp.policy_target_weight > 0.0;
-        let (v, (x, r_hat, b_data)) = if gated {
-            let data = encode_data(noise);
-            let (q1, q2) = self.target.forward(data.0.clone(), data.1.clone());
-            let d_data = scalar((q1 - q2).abs().mean())?;
-            let v = self.next_value(
-                actor,
-                frame,
-                b.next_obs,
-                ad,
-                input,
-                hp,
-                Some(d_data),
-                noise,
-                device,
-            );
-            (v, data)
-        } else {
-            let v = self.next_value(actor, frame, b.next_obs, ad, input, hp, None, noise, device);
-            (v, encode_data(noise))
+        let early = hp.policy_target_gate.then(|| encode_data(noise));
+        let data_spread = match &early {
+            Some((x, r_hat, _)) => {
+                let (q1, q2) = self.target.forward(x.clone(), r_hat.clone());
+                Some(scalar((q1 - q2).abs().mean())?)
+            }
+            None => None,
+        };
+        let v = self.next_value(
+            actor,
+            frame,
+            b.next_obs,
+            ad,
+            input,
+            hp,
+            data_spread,
+            noise,
+            device,
+        );
+        let (x, r_hat, b_data) = match early {
+            Some(data) => data,
+            None => encode_data(noise),
         };
         let mut reward = b.reward;
         if hp.reward_b != 0.0 {
