@@ -35,7 +35,8 @@ training and evaluation; it does not count the time a run waits for a
 core while other jobs run, but the machine's own speed still moves it, so
 the run file also names the processor it finished on, `processor`, and the
 CPU ratios pair only runs on one kind of processor; an lvrep run file also
-has each stage's wall time, `stage_seconds`), and learning curves
+has each stage's wall time, `stage_seconds`; what made a run, `code`, is
+written by `code` below), and learning curves
 (reports/benchmarks/curves/<dataset>.svg, matplotlib).
 
 Peer settings: d3rlpy 2.8.1's algorithms with the hyperparameters of its
@@ -524,15 +525,41 @@ def pipeline(algo, seed, a, name, parquet):
                                         eval_every=a.eval_every, episodes=a.episodes)
 
 
+def lvrep_exe():
+    """The lvrep binary the benchmark runs: $LVREP, else the release build."""
+    return Path(os.environ.get("LVREP", str(ROOT / "target/release/lvrep")))
+
+
+def code(algo):
+    """What ran a run, so that runs made by different versions can be told
+    apart: for lvrep the binary's SHA-256 and modification time, and the
+    checkout's commit with whether lvrep's sources then differed from it (a
+    binary older than its checkout shows in the times); for a d3rlpy peer
+    the versions of d3rlpy and PyTorch."""
+    if algo not in LVREP_PIPELINES:
+        import d3rlpy
+        import torch
+        return {"d3rlpy": d3rlpy.__version__, "torch": torch.__version__}
+    exe = lvrep_exe()
+    git = lambda *args: subprocess.run(["git", "-C", str(ROOT), *args],
+                                       capture_output=True, text=True).stdout.strip()
+    with exe.open("rb") as f:
+        digest = hashlib.file_digest(f, "sha256").hexdigest()
+    built = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(exe.stat().st_mtime))
+    return {"lvrep_sha256": digest, "lvrep_built": built, "commit": git("rev-parse", "HEAD") or None,
+            "sources_changed": bool(git("status", "--porcelain", "--", "src", "build.rs",
+                                        "Cargo.toml", "Cargo.lock"))}
+
+
 def run_lvrep(algo, dataset, seed, a):
-    exe = os.environ.get("LVREP", str(ROOT / "target/release/lvrep"))
+    exe = lvrep_exe()
     parquet = dataset_file(dataset)
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / "bench.toml"
         p.write_text(pipeline(algo, seed, a, f"bench-{algo}-{dataset}-{seed}", parquet))
         start, cpu_start = time.perf_counter(), children_cpu()
         # A fresh cache, so the wall time always counts fit and penalty.
-        out = subprocess.run([exe, "--json", "--no-progress", "--cache-dir",
+        out = subprocess.run([str(exe), "--json", "--no-progress", "--cache-dir",
                               str(Path(tmp) / "cache"), "run", str(p),
                               "--report-dir", str(Path(tmp) / "report")],
                              capture_output=True, text=True,
@@ -908,7 +935,7 @@ def main():
                             continue
                     print(f"{algo} on {ds}, seed {seed} ...", flush=True)
                     run = {"algo": algo, "dataset": ds, "dataset_sha256": sha, "seed": seed,
-                           "settings": settings}
+                           "settings": settings, "code": code(algo)}
                     if algo in LVREP_PIPELINES:
                         env_id, curve, wall, cpu, run["stage_seconds"] = run_lvrep(algo, ds, seed, a)
                     else:
