@@ -19,7 +19,8 @@ reports/benchmarks/runs/<algo>/<dataset>/seed-<seed>.json (committed, so the
 table fills across sittings); a run whose file holds the same settings and
 the same dataset (the SHA-256 of its contents) is not run again, and the table leaves out
 runs on another version of their dataset. A d3rlpy run keeps a checkpoint
-after each evaluation in runs/offline-bench/<algo>-<dataset>-seed<seed>/
+every `--checkpoint-every` steps (1000 by default, so that a stop loses
+little of a slow CQL run) in runs/offline-bench/<algo>-<dataset>-seed<seed>/
 (weights, optimizers, random states; not committed) and a stopped run starts
 again from it, to the same bits as a run without a stop
 (scripts/check-bench-resume.sh checks this); its run file then lists the
@@ -214,15 +215,15 @@ def checkpoint_dir(algo, dataset, seed):
     return ROOT / "runs/offline-bench" / f"{algo}-{dataset}-seed{seed}"
 
 
-def save_checkpoint(ck, key, learner, curve, resumed_at):
-    """The run after an evaluation: weights and optimizers (d3rlpy's
-    `save_model`), the gradient step, the numpy, torch and Python random
-    states, the curve so far and the steps it was resumed at, in
-    ck/step-N/, whose `state.json` is written last (a directory without it
-    is not resumed from); older checkpoints are removed."""
+def save_checkpoint(ck, key, learner, at, curve, resumed_at):
+    """The run at `at` (its step and the wall and CPU seconds it has taken):
+    weights and optimizers (d3rlpy's `save_model`), the gradient step, the
+    numpy, torch and Python random states, the curve so far and the steps
+    it was resumed at, in ck/step-N/, whose `state.json` is written last (a
+    directory without it is not resumed from); older checkpoints are
+    removed."""
     import torch
-    step = curve[-1]["step"]
-    d = ck / f"step-{step:08d}"
+    d = ck / f"step-{at['step']:08d}"
     if d.exists():
         shutil.rmtree(d)
     d.mkdir(parents=True)
@@ -232,7 +233,7 @@ def save_checkpoint(ck, key, learner, curve, resumed_at):
                      "python": random.getstate()}, f)
     (d / "state.json").write_text(json.dumps({
         "key": key, "grad_step": learner.grad_step, "curve": curve,
-        "resumed_at": resumed_at}, indent=1))
+        "resumed_at": resumed_at, "at": at}, indent=1))
     for old in ck.glob("step-*"):
         if old != d:
             shutil.rmtree(old)
@@ -249,9 +250,11 @@ def load_checkpoint(ck, key):
 
 
 def run_peer(algo, dataset, seed, a, key):
-    """A d3rlpy run, evaluated every `eval_every` steps; checkpointed at
-    each evaluation and resumed from the last checkpoint (the same bits as
-    a run without a stop: the random states travel with the weights)."""
+    """A d3rlpy run, evaluated every `eval_every` steps; checkpointed every
+    `checkpoint_every` steps and resumed from the last checkpoint (the same
+    bits as a run without a stop: the random states travel with the
+    weights, and d3rlpy's epochs, one a checkpoint here, only group its
+    steps for logging)."""
     import logging
     import structlog
     structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.ERROR))
@@ -265,34 +268,40 @@ def run_peer(algo, dataset, seed, a, key):
         terminals=d["terminated"].astype(np.float32), timeouts=d["truncated"].astype(np.float32))
     learner = peers()[algo]().create(device="cpu:0")
     ck = checkpoint_dir(algo, dataset, seed)
-    curve, before, cpu_before, resumed_at = [], 0.0, 0.0, []
+    curve, done, before, cpu_before, resumed_at = [], 0, 0.0, 0.0, []
     if resumed := load_checkpoint(ck, key):
-        at, state = resumed
+        path, state = resumed
         learner.build_with_dataset(mdp)
-        learner.load_model(str(at / "model.pt"))
+        learner.load_model(str(path / "model.pt"))
         learner.set_grad_step(state["grad_step"])
-        with open(at / "rng.pkl", "rb") as f:
+        with open(path / "rng.pkl", "rb") as f:
             rng = pickle.load(f)
         np.random.set_state(rng["numpy"])
         torch.set_rng_state(rng["torch"])
         random.setstate(rng["python"])
         curve = state["curve"]
-        before = curve[-1]["seconds"]
-        cpu_before = curve[-1].get("cpu_seconds", float("nan"))
-        resumed_at = state.get("resumed_at", []) + [curve[-1]["step"]]
-        print(f"  resumed at step {curve[-1]['step']} ({at})", flush=True)
-    done = curve[-1]["step"] if curve else 0
+        # Checkpoints made before `at` existed were made at an evaluation.
+        point = state["at"] if "at" in state else curve[-1]
+        before = point["seconds"]
+        cpu_before = point.get("cpu_seconds", float("nan"))
+        done = point["step"]
+        resumed_at = state.get("resumed_at", []) + [done]
+        print(f"  resumed at step {done} ({path})", flush=True)
     start = time.perf_counter() - before
     cpu_start = time.process_time() - cpu_before
     act = lambda o: learner.predict(np.asarray(o, dtype=np.float32)[None])[0]
     for epoch, _ in learner.fitter(
-            mdp, n_steps=a.steps - done, n_steps_per_epoch=a.eval_every, show_progress=False,
+            mdp, n_steps=a.steps - done, n_steps_per_epoch=a.checkpoint_every, show_progress=False,
             logger_adapter=d3rlpy.logging.NoopAdapterFactory(), save_interval=10**9):
-        m, s = evaluate(env_id, act, a.episodes, seed)
-        curve.append({"step": done + epoch * a.eval_every, "seconds": time.perf_counter() - start,
-                      "cpu_seconds": time.process_time() - cpu_start,
-                      "return_mean": m, "return_std": s, "score": score(env_id, m)})
-        save_checkpoint(ck, key, learner, curve, resumed_at)
+        step = done + epoch * a.checkpoint_every
+        if step % a.eval_every == 0:
+            m, s = evaluate(env_id, act, a.episodes, seed)
+            curve.append({"step": step, "seconds": time.perf_counter() - start,
+                          "cpu_seconds": time.process_time() - cpu_start,
+                          "return_mean": m, "return_std": s, "score": score(env_id, m)})
+        at = {"step": step, "seconds": time.perf_counter() - start,
+              "cpu_seconds": time.process_time() - cpu_start}
+        save_checkpoint(ck, key, learner, at, curve, resumed_at)
     return env_id, curve, time.perf_counter() - start, curve[-1]["cpu_seconds"], resumed_at
 
 
@@ -897,6 +906,9 @@ def main():
     ap.add_argument("--steps", type=int, default=100_000)
     ap.add_argument("--eval-every", type=int, default=5000)
     ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--checkpoint-every", type=int, default=1000,
+                    help="steps between a d3rlpy run's checkpoints; divides --eval-every "
+                         "(does not change a run's results)")
     ap.add_argument("--threads", type=int, default=os.cpu_count())
     ap.add_argument("--table", action="store_true", help="only rewrite the report")
     ap.add_argument("--rerun", action="store_true",
@@ -908,6 +920,8 @@ def main():
                          "of --seeds, its dataset's path relative to pipelines/, "
                          "and run nothing")
     a = ap.parse_args()
+    if a.checkpoint_every < 1 or a.eval_every % a.checkpoint_every:
+        ap.error(f"--checkpoint-every {a.checkpoint_every} must divide --eval-every {a.eval_every}")
     if a.pipeline:
         ds, seed = a.datasets.split(",")[0], int(a.seeds.split(",")[0])
         print(f"# `{a.pipeline}` of scripts/bench_offline.py on {ds}, seed {seed}, made by\n"
