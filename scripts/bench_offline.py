@@ -920,6 +920,8 @@ def main():
                          "of --seeds, its dataset's path relative to pipelines/, "
                          "and run nothing")
     a = ap.parse_args()
+    if a.eval_every < 1 or a.steps % a.eval_every:
+        ap.error(f"--eval-every {a.eval_every} must divide --steps {a.steps}")
     if a.checkpoint_every < 1 or a.eval_every % a.checkpoint_every:
         ap.error(f"--checkpoint-every {a.checkpoint_every} must divide --eval-every {a.eval_every}")
     if a.pipeline:
