@@ -35,16 +35,36 @@ pub fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             let code = exit_code(&e);
-            eprintln!("error: {e:#}");
+            let message = message(&e);
+            eprintln!("error: {message}");
             if json {
                 println!(
                     "{}",
-                    serde_json::json!({"type": "error", "message": format!("{e:#}"), "exit_code": code})
+                    serde_json::json!({"type": "error", "message": message, "exit_code": code})
                 );
             }
             ExitCode::from(code)
         }
     }
+}
+
+/// The error and its causes on one line, `: ` between them, each said
+/// once: many of the library's errors write their source into their own
+/// text and also return it as their `source`, so a cause whose text the
+/// line already holds is left out.
+fn message(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if line.contains(&text) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(&text);
+    }
+    line
 }
 
 fn init_logging(g: &Global) {
@@ -105,4 +125,24 @@ fn exit_code(e: &anyhow::Error) -> u8 {
         }
     }
     EXIT_INTERNAL
+}
+
+#[cfg(test)]
+mod tests {
+    use super::message;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("outer: {0}")]
+    struct SaysItsSource(#[source] std::io::Error);
+
+    #[test]
+    fn an_error_line_says_each_cause_once() {
+        let io = || std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        // A cause that the error writes into its own text is not repeated,
+        let e = anyhow::Error::new(SaysItsSource(io())).context("reading x.mcap");
+        assert_eq!(message(&e), "reading x.mcap: outer: no such file");
+        // one that it does not is added.
+        let e = anyhow::Error::new(io()).context("reading x.mcap");
+        assert_eq!(message(&e), "reading x.mcap: no such file");
+    }
 }

@@ -156,7 +156,7 @@ fn bad_pipeline_files_are_exit_code_1() {
         ),
         (
             good.replace("seed = 0", "seed = 0\nunknown = true"),
-            "unknown",
+            "`pipeline.unknown`",
         ),
         (
             good.replace("pendulum-stream.mcap", "missing.mcap"),
@@ -167,7 +167,8 @@ fn bad_pipeline_files_are_exit_code_1() {
         let res = lvrep(dir.path()).arg("run").arg(&p).output().unwrap();
         let err = String::from_utf8_lossy(&res.stderr);
         assert_eq!(res.status.code(), Some(1), "{edit}\n{err}");
-        assert!(err.contains(needle), "{needle} not in: {err}");
+        // Said once: the line does not repeat a cause it already holds.
+        assert_eq!(err.matches(needle).count(), 1, "{needle} in: {err}");
     }
     assert!(
         !dir.path().join(".lvrep/cache").exists() || no_entries(&dir.path().join(".lvrep/cache"))
