@@ -294,13 +294,13 @@ def run_peer(algo, dataset, seed, a, key):
             mdp, n_steps=a.steps - done, n_steps_per_epoch=a.checkpoint_every, show_progress=False,
             logger_adapter=d3rlpy.logging.NoopAdapterFactory(), save_interval=10**9):
         step = done + epoch * a.checkpoint_every
-        if step % a.eval_every == 0:
+        evaluated = step % a.eval_every == 0
+        if evaluated:
             m, s = evaluate(env_id, act, a.episodes, seed)
-            curve.append({"step": step, "seconds": time.perf_counter() - start,
-                          "cpu_seconds": time.process_time() - cpu_start,
-                          "return_mean": m, "return_std": s, "score": score(env_id, m)})
         at = {"step": step, "seconds": time.perf_counter() - start,
               "cpu_seconds": time.process_time() - cpu_start}
+        if evaluated:
+            curve.append(at | {"return_mean": m, "return_std": s, "score": score(env_id, m)})
         save_checkpoint(ck, key, learner, at, curve, resumed_at)
     return env_id, curve, time.perf_counter() - start, curve[-1]["cpu_seconds"], resumed_at
 
@@ -539,6 +539,15 @@ def lvrep_exe():
     return Path(os.environ.get("LVREP", str(ROOT / "target/release/lvrep")))
 
 
+@functools.cache
+def file_sha256(path, mtime_ns, size):
+    """The SHA-256 of the file at `path`, read once per version of it (its
+    modification time and size): a benchmark of many runs hashes its
+    binary once."""
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
 def code(algo):
     """What ran a run, so that runs made by different versions can be told
     apart: for lvrep the binary's SHA-256 and modification time, and the
@@ -552,10 +561,9 @@ def code(algo):
     exe = lvrep_exe()
     git = lambda *args: subprocess.run(["git", "-C", str(ROOT), *args],
                                        capture_output=True, text=True).stdout.strip()
-    with exe.open("rb") as f:
-        digest = hashlib.file_digest(f, "sha256").hexdigest()
-    built = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(exe.stat().st_mtime))
-    return {"lvrep_sha256": digest, "lvrep_built": built, "commit": git("rev-parse", "HEAD") or None,
+    st = exe.stat()
+    built = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(st.st_mtime))
+    return {"lvrep_sha256": file_sha256(exe, st.st_mtime_ns, st.st_size), "lvrep_built": built, "commit": git("rev-parse", "HEAD") or None,
             "sources_changed": bool(git("status", "--porcelain", "--", "src", "build.rs",
                                         "Cargo.toml", "Cargo.lock"))}
 

@@ -49,14 +49,14 @@ pub fn main() -> ExitCode {
 }
 
 /// The error and its causes on one line, `: ` between them, each said
-/// once: many of the library's errors write their source into their own
-/// text and also return it as their `source`, so a cause whose text the
-/// line already holds is left out.
+/// once: many of the library's errors end their own text with their
+/// source's and also return it as their `source`, so a cause the line
+/// already ends with is left out.
 fn message(e: &anyhow::Error) -> String {
     let mut line = String::new();
     for cause in e.chain() {
         let text = cause.to_string();
-        if line.contains(&text) {
+        if line.ends_with(&text) {
             continue;
         }
         if !line.is_empty() {
