@@ -19,8 +19,8 @@ reports/benchmarks/runs/<algo>/<dataset>/seed-<seed>.json (committed, so the
 table fills across sittings); a run whose file holds the same settings and
 the same dataset (the SHA-256 of its contents) is not run again, and the table leaves out
 runs on another version of their dataset. A d3rlpy run keeps a checkpoint
-every `--checkpoint-every` steps (1000 by default, so that a stop loses
-little of a slow CQL run) in runs/offline-bench/<algo>-<dataset>-seed<seed>/
+every `--checkpoint-every` steps (1000 by default where it divides
+`--eval-every`, so that a stop loses little of a slow CQL run) in runs/offline-bench/<algo>-<dataset>-seed<seed>/
 (weights, optimizers, random states; not committed) and a stopped run starts
 again from it, to the same bits as a run without a stop
 (scripts/check-bench-resume.sh checks this); its run file then lists the
@@ -107,6 +107,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from provenance import lvrep_code, processor
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "reports/benchmarks"
@@ -539,33 +541,15 @@ def lvrep_exe():
     return Path(os.environ.get("LVREP", str(ROOT / "target/release/lvrep")))
 
 
-@functools.cache
-def file_sha256(path, mtime_ns, size):
-    """The SHA-256 of the file at `path`, read once per version of it (its
-    modification time and size): a benchmark of many runs hashes its
-    binary once."""
-    with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
-
-
 def code(algo):
     """What ran a run, so that runs made by different versions can be told
-    apart: for lvrep the binary's SHA-256 and modification time, and the
-    checkout's commit with whether lvrep's sources then differed from it (a
-    binary older than its checkout shows in the times); for a d3rlpy peer
-    the versions of d3rlpy and PyTorch."""
+    apart: for lvrep its binary and checkout (`provenance.lvrep_code`), for a
+    d3rlpy peer the versions of d3rlpy and PyTorch."""
     if algo not in LVREP_PIPELINES:
         import d3rlpy
         import torch
         return {"d3rlpy": d3rlpy.__version__, "torch": torch.__version__}
-    exe = lvrep_exe()
-    git = lambda *args: subprocess.run(["git", "-C", str(ROOT), *args],
-                                       capture_output=True, text=True).stdout.strip()
-    st = exe.stat()
-    built = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(st.st_mtime))
-    return {"lvrep_sha256": file_sha256(exe, st.st_mtime_ns, st.st_size), "lvrep_built": built, "commit": git("rev-parse", "HEAD") or None,
-            "sources_changed": bool(git("status", "--porcelain", "--", "src", "build.rs",
-                                        "Cargo.toml", "Cargo.lock"))}
+    return lvrep_code(lvrep_exe())
 
 
 def run_lvrep(algo, dataset, seed, a):
@@ -594,24 +578,6 @@ def run_lvrep(algo, dataset, seed, a):
     # Each stage's own wall time, by the stage's name, as `lvrep run` reports it.
     stage_seconds = {s["name"]: s["seconds"] for s in stages if "seconds" in s}
     return env_id, curve, wall, cpu, stage_seconds
-
-
-@functools.cache
-def processor():
-    """The processor this machine reports (model name, family and model from
-    /proc/cpuinfo), so that CPU times are compared between runs on one kind
-    of machine; None where it says nothing. Read once per process."""
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-    except OSError:
-        return None
-    info = {}
-    for line in lines:
-        key, _, value = line.partition(":")
-        info.setdefault(key.strip(), value.strip())
-    if "model name" not in info:
-        return None
-    return f"{info['model name']} (family {info.get('cpu family', '?')}, model {info.get('model', '?')})"
 
 
 def children_cpu():
@@ -914,9 +880,10 @@ def main():
     ap.add_argument("--steps", type=int, default=100_000)
     ap.add_argument("--eval-every", type=int, default=5000)
     ap.add_argument("--episodes", type=int, default=10)
-    ap.add_argument("--checkpoint-every", type=int, default=1000,
+    ap.add_argument("--checkpoint-every", type=int,
                     help="steps between a d3rlpy run's checkpoints; divides --eval-every "
-                         "(does not change a run's results)")
+                         "(default 1000 where it does, else --eval-every; does not change "
+                         "a run's results)")
     ap.add_argument("--threads", type=int, default=os.cpu_count())
     ap.add_argument("--table", action="store_true", help="only rewrite the report")
     ap.add_argument("--rerun", action="store_true",
@@ -930,6 +897,8 @@ def main():
     a = ap.parse_args()
     if a.eval_every < 1 or a.steps % a.eval_every:
         ap.error(f"--eval-every {a.eval_every} must divide --steps {a.steps}")
+    if a.checkpoint_every is None:
+        a.checkpoint_every = 1000 if a.eval_every % 1000 == 0 else a.eval_every
     if a.checkpoint_every < 1 or a.eval_every % a.checkpoint_every:
         ap.error(f"--checkpoint-every {a.checkpoint_every} must divide --eval-every {a.eval_every}")
     if a.pipeline:

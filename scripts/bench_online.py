@@ -13,7 +13,7 @@ directory of other settings is refused by lvrep and must be moved away); a
 run counts as done when its committed result records the config that the
 flags and --config resolve to (`lvrep online --print-config`), so changed
 settings run again and replace the result when they end; a finished run's
-online.json is copied to
+online.json is copied, with what made it (`code`, `processor`), to
 reports/benchmarks/online-runs/<algo>-<env>-seed<seed>.json (committed), from
 which reports/benchmarks/online.md is written: the mean return of the
 evaluations at the budget and of those in the last quarter of the steps
@@ -29,10 +29,11 @@ Both algorithms use `lvrep online`'s defaults (the paper's sizes) unless
 import argparse
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
+
+from provenance import lvrep_code, processor
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "reports/benchmarks"
@@ -133,7 +134,12 @@ def run(a, algo, env, seed):
         sys.exit(f"lvrep online {algo} {env} seed {seed} failed")
     out = result_file(a, algo, env, seed)
     out.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copy(run_dir(algo, env, seed) / "online.json", out)
+    # lvrep's online.json with what made it: the binary that finished the run
+    # (a resumed run's earlier part may have had another) and the processor.
+    result = json.loads((run_dir(algo, env, seed) / "online.json").read_text())
+    result["code"] = lvrep_code(args[0])
+    result["processor"] = processor()
+    out.write_text(json.dumps(result, indent=2) + "\n")
 
 
 def latest_partial(algo, env, seed):
