@@ -22,8 +22,9 @@ runs on another version of their dataset. A d3rlpy run keeps a checkpoint
 every `--checkpoint-every` steps (1000 by default where it divides
 `--eval-every`, so that a stop loses little of a slow CQL run) in
 runs/offline-bench/<algo>-<dataset>-seed<seed>/ (weights, optimizers,
-random states; not committed) and a stopped run starts again from it, to the same bits as a run without a stop
-(scripts/check-bench-resume.sh checks this); its run file then lists the
+random states; not committed) and a stopped run starts again from it,
+to the same bits as a run without a stop (scripts/check-bench-resume.sh
+checks this); its run file then lists the
 steps it was resumed at (`resumed_at`), and its wall time counts the work
 the checkpoints kept, not steps redone after the stop. lvrep's runs start
 afresh. The report,
