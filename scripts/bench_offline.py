@@ -109,7 +109,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from provenance import lvrep_code, processor
+from provenance import lvrep_code, lvrep_exe, processor
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "reports/benchmarks"
@@ -537,11 +537,6 @@ def pipeline(algo, seed, a, name, parquet):
                                         eval_every=a.eval_every, episodes=a.episodes)
 
 
-def lvrep_exe():
-    """The lvrep binary the benchmark runs: $LVREP, else the release build."""
-    return Path(os.environ.get("LVREP", str(ROOT / "target/release/lvrep")))
-
-
 def code(algo):
     """What ran a run, so that runs made by different versions can be told
     apart: for lvrep its binary and checkout (`provenance.lvrep_code`), for a
@@ -550,7 +545,7 @@ def code(algo):
         import d3rlpy
         import torch
         return {"d3rlpy": d3rlpy.__version__, "torch": torch.__version__}
-    return lvrep_code(lvrep_exe())
+    return lvrep_code()
 
 
 def run_lvrep(algo, dataset, seed, a):

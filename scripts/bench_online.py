@@ -28,12 +28,11 @@ Both algorithms use `lvrep online`'s defaults (the paper's sizes) unless
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
-from provenance import lvrep_code, processor
+from provenance import lvrep_code, lvrep_exe, processor
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "reports/benchmarks"
@@ -83,8 +82,7 @@ def result_file(a, algo, env, seed):
 
 def online_args(a, algo, env, seed, config=True):
     """`lvrep online` for one run (without --out), with --config unless told not."""
-    exe = os.environ.get("LVREP", str(ROOT / "target/release/lvrep"))
-    args = [exe, "online", "--env", env, "--algo", algo, "--steps", str(a.steps), "--seed", str(seed)]
+    args = [str(lvrep_exe()), "online", "--env", env, "--algo", algo, "--steps", str(a.steps), "--seed", str(seed)]
     if config and a.config:
         args += ["--config", str(a.config)]
     return args
@@ -137,7 +135,7 @@ def run(a, algo, env, seed):
     # lvrep's online.json with what made it: the binary that finished the run
     # (a resumed run's earlier part may have had another) and the processor.
     result = json.loads((run_dir(algo, env, seed) / "online.json").read_text())
-    result["code"] = lvrep_code(args[0])
+    result["code"] = lvrep_code()
     result["processor"] = processor()
     out.write_text(json.dumps(result, indent=2) + "\n")
 

@@ -1,15 +1,21 @@
-"""What made a benchmark run, written into its run file so that runs of
-different code or machines can be told apart: the lvrep binary and the
-checkout it was built from, and the processor. Used by bench_offline.py and
+"""Which lvrep binary a benchmark runs, and what made a run, written into
+its run file so that runs of different code or machines can be told apart:
+the lvrep binary and the checkout it was built from, and the processor. Used by bench_offline.py and
 bench_online.py; only the standard library, so either script's Python runs it."""
 
 import functools
 import hashlib
+import os
 import subprocess
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+def lvrep_exe():
+    """The lvrep binary the benchmarks run: $LVREP, else the release build."""
+    return Path(os.environ.get("LVREP", str(ROOT / "target/release/lvrep")))
 
 
 @functools.cache
@@ -21,13 +27,14 @@ def file_sha256(path, mtime_ns, size):
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
-def lvrep_code(exe):
-    """The lvrep binary `exe`'s SHA-256 and modification time, and the
-    checkout's commit with whether lvrep's sources then differed from it (a
-    binary older than its checkout shows in the times)."""
+def lvrep_code():
+    """The lvrep binary's (`lvrep_exe`) SHA-256 and modification time, and
+    the checkout's commit with whether lvrep's sources then differed from it
+    (a binary older than its checkout shows in the times)."""
     git = lambda *args: subprocess.run(["git", "-C", str(ROOT), *args],
                                        capture_output=True, text=True).stdout.strip()
-    st = Path(exe).stat()
+    exe = lvrep_exe()
+    st = exe.stat()
     built = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(st.st_mtime))
     return {"lvrep_sha256": file_sha256(exe, st.st_mtime_ns, st.st_size), "lvrep_built": built,
             "commit": git("rev-parse", "HEAD") or None,
